@@ -1,0 +1,255 @@
+"""The fast keypoint path: keypoints and their analytic Jacobians without skinning the mesh.
+
+Derivation (one frame). Linear blend skinning moves each rest vertex ``v`` by ``sum_c w_vc T_c``, with
+``T_c = W_c P_c^-1`` (posed bone pose times inverse rest pose). A keypoint regressed as
+``x_k = sum_v A_kv v`` is therefore ``x_k = sum_c W_c (P_c^-1 applied to p_kc, c_kc)`` where
+``c_kc = sum_v A_kv w_vc`` and ``p_kc = sum_v A_kv w_vc v_rest``. Writing each bone's posed pose as
+orientation ``M_c`` (reference axes -> camera axes) and head ``h_c``, this is
+``x_k = sum_c c_kc h_c + M_c r_kc`` with shape-dependent offsets ``r_kc``. The forward kinematics in
+world-aligned local axes ("local-ref", like SMPL) are ``M_c = M_p D_c`` and
+``h_c = h_p + M_p (q_c - q_p)`` (``q``: reference heads, ``D_c``: the bone's rotation), and for the
+root ``M_0 = D_0 C`` (``C``: model axes -> camera axes), ``h_0 = translation``.
+
+Jacobian: perturbing bone ``a``'s rotation vector by ``d`` rotates its whole subtree about ``h_a`` by
+the camera-frame vector ``omega = G_a J_r(theta_a) d`` with ``G_a = M_p D_a`` (``G_0 = D_0``), hence
+``dx_k / dtheta_a = [omega] x (Y_ka - C_ka h_a)`` where ``Y_ka`` and ``C_ka`` sum ``c h + M r`` and
+``c`` over the subtree of ``a``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import torch
+
+from bundlebody.body.model import KeypointRig
+from bundlebody.body.rotations import rotvec_to_rotmat, so3_right_jacobian
+
+
+@dataclass(frozen=True)
+class LbsRigInputs:
+    """A model's full skeleton as the fast path needs it, for one shape (differentiable tensors).
+
+    Attributes:
+        parents: parent index of each of the model's F bones (-1 for the root), parents first.
+        reference_heads: ``(F, 3)`` bone heads of the zero pose, model axes, metres.
+        point_weights: ``(K, F)`` ``c_kc``: keypoint k's total skinning weight on bone c.
+        point_offsets: ``(K, F, 3)`` ``r_kc``: keypoint k's weighted offset in bone c's reference frame, m.
+    """
+
+    parents: Sequence[int]
+    reference_heads: torch.Tensor
+    point_weights: torch.Tensor
+    point_offsets: torch.Tensor
+
+
+def fold_to_optimised(
+    inputs: LbsRigInputs, optimised: Sequence[int]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Fold every non-optimised bone into its nearest optimised ancestor (exact: it keeps its reference orientation).
+
+    Args:
+        inputs: the full-skeleton rig inputs.
+        optimised: indices (into the full skeleton) of the optimised bones; ``optimised[0]`` must be the root.
+
+    Returns:
+        ``parents (B,)`` int64, ``heads (B, 3)``, ``weights (K, B)``, ``offsets (K, B, 3)``.
+    """
+    parents = list(inputs.parents)
+    if parents[optimised[0]] != -1:
+        raise ValueError("the first optimised bone must be the root")
+    slot = {bone: i for i, bone in enumerate(optimised)}
+    owner: list[int] = []  # nearest optimised ancestor-or-self of every full bone
+    for bone, parent in enumerate(parents):
+        if parent >= bone and parent != -1:
+            raise ValueError("bones must be ordered parents first")
+        owner.append(bone if bone in slot else owner[parent])
+    q = inputs.reference_heads
+    owner_t = torch.tensor(owner, dtype=torch.long)
+    # r_ka += r_kc + c_kc (q_c - q_a) for every bone c owned by a.
+    lever = q - q[owner_t]  # (F, 3)
+    contrib = inputs.point_offsets + inputs.point_weights[..., None] * lever[None]
+    slot_of = torch.tensor([slot[o] for o in owner], dtype=torch.long)
+    K, B = inputs.point_weights.shape[0], len(optimised)
+    weights = inputs.point_weights.new_zeros(K, B).index_add(1, slot_of, inputs.point_weights)
+    offsets = contrib.new_zeros(K, B, 3).index_add(1, slot_of, contrib)
+    reduced_parents = torch.tensor(
+        [-1 if parents[b] == -1 else slot[owner[parents[b]]] for b in optimised], dtype=torch.long
+    )
+    return reduced_parents, q[list(optimised)], weights, offsets
+
+
+def build_keypoint_rig(
+    rig_inputs: Callable[[torch.Tensor], LbsRigInputs],
+    shape: torch.Tensor,
+    optimised: Sequence[int],
+    model_to_camera: torch.Tensor,
+    names: tuple[str, ...],
+    shape_derivatives: bool = True,
+) -> KeypointRig:
+    """Evaluate a model's rig inputs at ``shape (S,)``, fold them, and (optionally) differentiate by the shape.
+
+    The shape derivatives are taken by forward-mode autodiff through ``rig_inputs``, which only touches
+    the small per-(keypoint, bone) tensors, never the mesh.
+    """
+
+    def folded(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        _, heads, _, offsets = fold_to_optimised(rig_inputs(s), optimised)
+        return heads, offsets
+
+    with torch.no_grad():
+        parents, heads, weights, offsets = fold_to_optimised(rig_inputs(shape), optimised)
+    d_heads = d_offsets = None
+    if shape_derivatives:
+        d_heads, d_offsets = torch.func.jacfwd(folded)(shape)
+    return KeypointRig(
+        parents=parents,
+        heads=heads.detach(),
+        weights=weights.detach(),
+        offsets=offsets.detach(),
+        model_to_camera=model_to_camera.to(heads.dtype),
+        d_heads=None if d_heads is None else d_heads.detach(),
+        d_offsets=None if d_offsets is None else d_offsets.detach(),
+        names=names,
+    )
+
+
+@dataclass(frozen=True)
+class RigPose:
+    """Posed bones of T frames (camera frame).
+
+    Attributes:
+        rotations: ``(T, B, 3, 3)`` each bone's own rotation ``D`` (from its rotation vector).
+        orientations: ``(T, B, 3, 3)`` ``M``: model axes -> camera axes, per bone.
+        pre_orientations: ``(T, B, 3, 3)`` ``G = M_parent D`` (``D_0`` for the root): the frame of the
+            bone's rotation vector, so that ``omega = G J_r d``.
+        heads: ``(T, B, 3)`` posed bone heads, metres.
+    """
+
+    rotations: torch.Tensor
+    orientations: torch.Tensor
+    pre_orientations: torch.Tensor
+    heads: torch.Tensor
+
+
+def _levels(parents: torch.Tensor) -> list[torch.Tensor]:
+    """Bones grouped by depth, so the kinematic chain takes one batched product per level."""
+    depth: list[int] = []
+    for p in parents.tolist():
+        depth.append(0 if p < 0 else depth[p] + 1)
+    return [torch.tensor([b for b, d in enumerate(depth) if d == lv]) for lv in range(max(depth) + 1)]
+
+
+def pose_rig(rig: KeypointRig, pose: torch.Tensor, translation: torch.Tensor | None = None) -> RigPose:
+    """Forward kinematics of the rig: ``pose (T, B, 3)`` axis-angle, ``translation (T, 3)`` m -> RigPose."""
+    T, B = pose.shape[0], rig.bone_count
+    D = rotvec_to_rotmat(pose)
+    parents = rig.parents
+    q = rig.heads.to(pose.dtype)
+    C = rig.model_to_camera.to(pose.dtype)
+    M = torch.empty(T, B, 3, 3, dtype=pose.dtype, device=pose.device)
+    G = torch.empty_like(M)
+    H = torch.empty(T, B, 3, dtype=pose.dtype, device=pose.device)
+    levels = _levels(parents)
+    G[:, 0] = D[:, 0]
+    M[:, 0] = D[:, 0] @ C
+    H[:, 0] = 0.0 if translation is None else translation
+    for bones in levels[1:]:
+        par = parents[bones]
+        Mp = M[:, par]
+        G[:, bones] = Mp @ D[:, bones]
+        M[:, bones] = G[:, bones]
+        H[:, bones] = H[:, par] + (Mp @ (q[bones] - q[par])[None, :, :, None]).squeeze(-1)
+    return RigPose(rotations=D, orientations=M, pre_orientations=G, heads=H)
+
+
+def rig_keypoints(rig: KeypointRig, pose: torch.Tensor, translation: torch.Tensor | None = None) -> torch.Tensor:
+    """Keypoints ``(T, K, 3)`` camera frame, metres, for ``pose (T, B, 3)`` (differentiable, no mesh)."""
+    posed = pose_rig(rig, pose, translation)
+    return _keypoints_from_pose(rig, posed)
+
+
+def _keypoints_from_pose(rig: KeypointRig, posed: RigPose) -> torch.Tensor:
+    w = rig.weights.to(posed.heads.dtype)
+    r = rig.offsets.to(posed.heads.dtype)
+    return torch.einsum("kb,tbx->tkx", w, posed.heads) + torch.einsum("tbxy,kby->tkx", posed.orientations, r)
+
+
+@dataclass(frozen=True)
+class RigJacobians:
+    """Keypoints and their derivatives for T frames.
+
+    Attributes:
+        keypoints: ``(T, K, 3)`` camera frame, metres.
+        d_pose: ``(T, K, 3, B, 3)`` d keypoint / d rotation vector of each optimised bone.
+        d_translation: ``(K, 3, 3)`` d keypoint / d translation (the same every frame).
+        d_shape: ``(T, K, 3, S)`` d keypoint / d unconstrained shape, or None if the rig has no shape derivatives.
+        posed: the forward kinematics they came from.
+    """
+
+    keypoints: torch.Tensor
+    d_pose: torch.Tensor
+    d_translation: torch.Tensor
+    d_shape: torch.Tensor | None
+    posed: RigPose
+
+
+def subtree_matrix(parents: torch.Tensor) -> torch.Tensor:
+    """``(B, B)`` with ``[a, b] = 1`` when bone b is in the subtree of bone a (itself included)."""
+    B = parents.shape[0]
+    S = torch.eye(B)
+    for b in range(B):
+        p = int(parents[b])
+        while p >= 0:
+            S[p, b] = 1.0
+            p = int(parents[p])
+    return S
+
+
+def rig_jacobians(
+    rig: KeypointRig, pose: torch.Tensor, translation: torch.Tensor | None = None, subtree: torch.Tensor | None = None
+) -> RigJacobians:
+    """Keypoints and analytic Jacobians by pose, translation and shape (see the module docstring)."""
+    dtype = pose.dtype
+    posed = pose_rig(rig, pose, translation)
+    w = rig.weights.to(dtype)
+    r = rig.offsets.to(dtype)
+    S = (subtree_matrix(rig.parents) if subtree is None else subtree).to(dtype)
+    own = w.T[None, :, :, None] * posed.heads[:, :, None, :]  # (T, B, K, 3): c_kb h_b
+    own = own + torch.einsum("tbxy,kby->tbkx", posed.orientations, r)
+    keypoints = own.sum(1)  # (T, K, 3)
+    Y = torch.einsum("ab,tbkx->takx", S, own)  # subtree sums (T, B, K, 3)
+    Csum = S @ w.T  # (B, K)
+    lever = Y - Csum[None, :, :, None] * posed.heads[:, :, None, :]  # (T, B, K, 3)
+    axes = posed.pre_orientations @ so3_right_jacobian(pose)  # (T, B, 3, 3): column j = omega_j
+    # d x_k / d theta_{a,j} = omega_{a,j} x lever_{a,k} = -[lever]_x omega.
+    # cross(omega, l) written out for all (a, j, k) at once.
+    o = axes.transpose(-1, -2)  # (T, B, j, 3)
+    l = lever  # (T, B, K, 3)
+    ox, oy, oz = o[..., 0][:, :, None], o[..., 1][:, :, None], o[..., 2][:, :, None]  # (T, B, 1, j)
+    lx, ly, lz = l[..., 0][..., None], l[..., 1][..., None], l[..., 2][..., None]  # (T, B, K, 1)
+    cross = torch.stack((oy * lz - oz * ly, oz * lx - ox * lz, ox * ly - oy * lx), dim=-2)  # (T, B, K, 3, j)
+    d_pose = cross.permute(0, 2, 3, 1, 4)  # (T, K, 3, B, j)
+    eye = torch.eye(3, dtype=dtype)
+    d_translation = w.sum(1)[:, None, None] * eye
+    d_shape = None
+    if rig.d_heads is not None:
+        d_shape = _shape_jacobian(rig, posed, dtype)
+    return RigJacobians(keypoints=keypoints, d_pose=d_pose, d_translation=d_translation, d_shape=d_shape, posed=posed)
+
+
+def _shape_jacobian(rig: KeypointRig, posed: RigPose, dtype: torch.dtype) -> torch.Tensor:
+    """``(T, K, 3, S)``: ``dh_c = dh_p + M_p (dq_c - dq_p)``, ``dx_k = sum_b c_kb dh_b + M_b dr_kb``."""
+    assert rig.d_heads is not None and rig.d_offsets is not None
+    dq = rig.d_heads.to(dtype)  # (B, 3, S)
+    dr = rig.d_offsets.to(dtype)  # (K, B, 3, S)
+    T, B = posed.heads.shape[:2]
+    S = dq.shape[-1]
+    dH = torch.zeros(T, B, 3, S, dtype=dtype)
+    parents = rig.parents
+    for bones in _levels(parents)[1:]:
+        par = parents[bones]
+        dH[:, bones] = dH[:, par] + posed.orientations[:, par] @ (dq[bones] - dq[par])[None]
+    w = rig.weights.to(dtype)
+    return torch.einsum("kb,tbxs->tkxs", w, dH) + torch.einsum("tbxy,kbys->tkxs", posed.orientations, dr)
