@@ -29,7 +29,10 @@ def _angle_terms(rotvec: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torc
     safe2 = torch.where(small, torch.ones_like(theta2), theta2)
     safe = safe2.sqrt()
     a = torch.where(small, 1 - theta2 / 6 + theta2**2 / 120, torch.sin(safe) / safe)
-    b = torch.where(small, 0.5 - theta2 / 24 + theta2**2 / 720, (1 - torch.cos(safe)) / safe2)
+    # 1 - cos t = 2 sin^2(t / 2): the left side cancels catastrophically just above _SMALL_ANGLE (float32
+    # loses ~1e-1 relative in b, i.e. ~3e-5 absolute in the right Jacobian); the right side does not.
+    half_sinc = torch.sin(safe / 2) / (safe / 2)
+    b = torch.where(small, 0.5 - theta2 / 24 + theta2**2 / 720, 0.5 * half_sinc * half_sinc)
     c = torch.where(small, 1 / 6 - theta2 / 120 + theta2**2 / 5040, (safe - torch.sin(safe)) / (safe2 * safe))
     return theta2, a, b, c
 

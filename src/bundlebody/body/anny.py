@@ -1,0 +1,315 @@
+"""The default body model: Anny (``anny==0.6.2``, Apache-2.0 code, CC0 MakeHuman assets), offline.
+
+What this adapter adds to Anny itself:
+
+* the BodyModel protocol (camera frame, axis-angle pose of the optimised bones, one shape per clip);
+* shape sliders reparameterised by a sigmoid (``native = sigmoid(shape)``), so the solver never sits on
+  Anny's [0, 1] clamp;
+* COCO-17 from Anny's own vertex regressor, ``std17`` from bone heads;
+* the fast keypoint path (``keypoint_rig``): the regressor pushed through the skinning weights and the
+  phenotype blendshape basis once, at construction, so a rig for any shape costs a few small tensor
+  products and never touches the 13,718-vertex mesh.
+
+Anny is Z up, facing -Y, A-pose rest, metres. Its "local-ref" pose parameterisation is the chain
+``M_c = M_p D_c``, ``h_c = h_p + M_p (q_c - q_p)`` of ``bundlebody.body.rig``, with the root's world
+pose ``[U_0^T D_0 | U_0^T d_0]`` (``U``: reference bone orientations).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import os
+from typing import Mapping
+
+import torch
+
+from bundlebody.body.model import COCO17_NAMES, STD17_NAMES, BodyOutput, KeypointRig
+from bundlebody.body.rig import LbsRigInputs, build_keypoint_rig
+from bundlebody.body.rotations import rotvec_to_rotmat
+from bundlebody.body.anny_cache import anny_cache_dir, anny_cache_ready, cache_root, configure_anny_cache
+from bundlebody.errors import BundleBodyError
+
+log = logging.getLogger(__name__)
+
+# Model axes (Z up, facing -Y, +X = subject's left) -> camera axes (x right, y down, z forward) for a
+# person upright and facing the camera: X -> x, Y -> z, Z -> -y.
+ANNY_TO_CAMERA = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], dtype=torch.float64)
+
+# The bones the solver optimises (20): root, legs, three spine segments, neck, head, arms. Twist bones,
+# toes, fingers, eyes and the pelvis offsets keep their reference orientation.
+ANNY_OPTIMISED_BONES: tuple[str, ...] = (
+    "root",
+    "upperleg01.L", "lowerleg01.L", "foot.L",
+    "upperleg01.R", "lowerleg01.R", "foot.R",
+    "spine04", "spine02", "spine01",
+    "neck01", "head",
+    "clavicle.L", "upperarm01.L", "lowerarm01.L", "wrist.L",
+    "clavicle.R", "upperarm01.R", "lowerarm01.R", "wrist.R",
+)  # fmt: skip
+
+# std17 joints as Anny bone heads (see the shared mocap README for the source-side definitions).
+ANNY_STD17_BONES: tuple[str, ...] = (
+    "root", "upperleg01.L", "lowerleg01.L", "foot.L", "toe3-1.L",
+    "upperleg01.R", "lowerleg01.R", "foot.R", "toe3-1.R",
+    "neck01", "head",
+    "upperarm01.L", "lowerarm01.L", "wrist.L",
+    "upperarm01.R", "lowerarm01.R", "wrist.R",
+)  # fmt: skip
+
+
+def _logit(p: torch.Tensor) -> torch.Tensor:
+    return torch.log(p) - torch.log1p(-p)
+
+
+class AnnyBody:
+    """Anny behind the BodyModel protocol (see ``bundlebody.body.model``).
+
+    Args:
+        dtype: float dtype of every output (float32 by default).
+        skinning: ``"warp"`` (fastest on CPU, needs warp-lang) or ``"lbs"`` (dense torch), or None
+            for Anny's own choice.
+    """
+
+    name = "anny"
+
+    def __init__(self, dtype: torch.dtype = torch.float32, skinning: str | None = None) -> None:
+        self.dtype = dtype
+        self._anny = _load_anny(skinning, dtype)  # the full forward runs in ``dtype``
+        self._anny64 = _load_anny(skinning, torch.float64)  # the rig precomputation runs in float64
+        m = self._anny
+        self.bone_names: tuple[str, ...] = tuple(m.bone_labels)
+        self.bone_parents: tuple[int, ...] = tuple(int(p) for p in m.bone_parents)
+        self.optimised_bones = ANNY_OPTIMISED_BONES
+        self._optimised_index = tuple(self.bone_names.index(b) for b in ANNY_OPTIMISED_BONES)
+        self.shape_names: tuple[str, ...] = tuple(m.phenotype_labels)
+        S = len(self.shape_names)
+        self.native_shape_range = (torch.zeros(S, dtype=dtype), torch.ones(S, dtype=dtype))
+        self.keypoint_sets: Mapping[str, tuple[str, ...]] = {"coco17": COCO17_NAMES, "std17": STD17_NAMES}
+        self.faces = m.get_triangular_faces().to(torch.long)
+        self.vertex_count = int(m.template_vertices.shape[0])
+        self._std17_bones = tuple(self.bone_names.index(b) for b in ANNY_STD17_BONES)
+        self._coco = _coco_regressor(m)
+        self._coco64 = _coco_regressor(self._anny64)
+
+    # ----------------------------------------------------------------------------------------- shape
+    @property
+    def shape_dim(self) -> int:
+        return len(self.shape_names)
+
+    def native_shape(self, shape: torch.Tensor) -> torch.Tensor:
+        """Unconstrained ``(..., 6)`` -> phenotype sliders in (0, 1)."""
+        return torch.sigmoid(shape)
+
+    def shape_from_native(self, native: torch.Tensor) -> torch.Tensor:
+        """Phenotype sliders -> unconstrained shape (sliders clipped to [1e-4, 1 - 1e-4] first)."""
+        return _logit(torch.as_tensor(native, dtype=torch.float64).clamp(1e-4, 1 - 1e-4)).to(self.dtype)
+
+    # -------------------------------------------------------------------------------- full forward
+    def anny_pose_parameters(self, pose: torch.Tensor, translation: torch.Tensor | None) -> torch.Tensor:
+        """Our ``pose (T, B, 3)`` and camera-frame ``translation (T, 3)`` -> Anny's ``(T, 104, 4, 4)`` deltas."""
+        m = self._anny
+        T = pose.shape[0]
+        if pose.shape[1:] != (len(self.optimised_bones), 3):
+            raise BundleBodyError(
+                f"pose must be (T, {len(self.optimised_bones)}, 3) axis-angle, got {tuple(pose.shape)}", where="pose"
+            )
+        dtype = m.dtype
+        R = rotvec_to_rotmat(pose.to(dtype))  # (T, B, 3, 3)
+        C = ANNY_TO_CAMERA.to(dtype)
+        U0 = m.reference_bone_orientations[0].to(dtype)
+        deltas = torch.eye(4, dtype=dtype).repeat(T, len(self.bone_names), 1, 1)
+        idx = torch.tensor(self._optimised_index)
+        deltas[:, idx, :3, :3] = R
+        # Root: camera-frame orientation R C = C (U_0^T D_0)  =>  D_0 = U_0 C^T R C.
+        deltas[:, 0, :3, :3] = U0 @ C.T @ R[:, 0] @ C
+        if translation is not None:
+            # Camera-frame root head t = C U_0^T d_0  =>  d_0 = U_0 C^T t.
+            deltas[:, 0, :3, 3] = (U0 @ C.T @ translation.to(dtype)[..., None]).squeeze(-1)
+        return deltas
+
+    def forward(
+        self,
+        shape: torch.Tensor,
+        pose: torch.Tensor,
+        translation: torch.Tensor | None = None,
+        keypoint_set: str = "coco17",
+    ) -> BodyOutput:
+        """Anny's own full forward (skinned mesh) and regressed keypoints, in the camera frame."""
+        m = self._anny
+        out = m(
+            pose_parameters=self.anny_pose_parameters(pose, translation),
+            phenotype_kwargs=self.native_shape(shape.to(m.dtype))[None],
+        )
+        C = ANNY_TO_CAMERA.to(m.dtype)
+        vertices = out["vertices"] @ C.T
+        if keypoint_set == "coco17":
+            keypoints = self._coco(out)[:, :17] @ C.T
+        elif keypoint_set == "std17":
+            keypoints = out["bone_poses"][:, list(self._std17_bones), :3, 3] @ C.T
+        else:
+            raise BundleBodyError(f"unknown keypoint set {keypoint_set!r} (have {sorted(self.keypoint_sets)})")
+        return BodyOutput(vertices=vertices.to(self.dtype), faces=self.faces, keypoints=keypoints.to(self.dtype))
+
+    # ------------------------------------------------------------------------------------ fast path
+    def keypoint_rig(
+        self, shape: torch.Tensor, keypoint_set: str = "coco17", shape_derivatives: bool = True
+    ) -> KeypointRig:
+        """The fast keypoint path for ``shape (6,)`` (unconstrained), with d/d shape if asked."""
+        if keypoint_set not in self.keypoint_sets:
+            raise BundleBodyError(f"unknown keypoint set {keypoint_set!r} (have {sorted(self.keypoint_sets)})")
+        basis = self._rig_basis(keypoint_set)
+        rig = build_keypoint_rig(
+            functools.partial(self._rig_inputs, basis),
+            shape.to(torch.float64),
+            self._optimised_index,
+            ANNY_TO_CAMERA,
+            self.keypoint_sets[keypoint_set],
+            shape_derivatives=shape_derivatives,
+        )
+        return rig.to(self.dtype)
+
+    @functools.lru_cache(maxsize=4)
+    def _rig_basis(self, keypoint_set: str) -> dict[str, torch.Tensor]:
+        """Shape-independent precomputation (float64), computed once and kept in bundlebody's cache.
+
+        ``point_weights (K, F)``: c_kc = sum_v A_kv w_vc.  ``moments0 (K, F, 3)`` and ``moments (A, K, F, 3)``:
+        p_kc = sum_v A_kv w_vc v_rest = moments0 + sum_a coeff_a moments[a].
+        """
+        if keypoint_set == "std17":
+            return self._compute_rig_basis(keypoint_set)
+        from importlib.metadata import version
+
+        path = cache_root() / f"anny-{version('anny')}-rig-basis-{keypoint_set}.pt"
+        if path.exists():
+            try:
+                return torch.load(path, weights_only=True)
+            except Exception:  # a damaged cache file is rebuilt, never trusted
+                log.warning("rebuilding damaged cache file %s", path)
+        basis = self._compute_rig_basis(keypoint_set)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        torch.save(basis, tmp)
+        os.replace(tmp, path)
+        return basis
+
+    def _compute_rig_basis(self, keypoint_set: str) -> dict[str, torch.Tensor]:
+        m = self._anny64
+        F = len(self.bone_names)
+        if keypoint_set == "std17":
+            K = len(self._std17_bones)
+            weights = torch.zeros(K, F, dtype=torch.float64)
+            weights[torch.arange(K), torch.tensor(self._std17_bones)] = 1.0
+            return {"point_weights": weights, "bone_points": torch.tensor(self._std17_bones)}
+        A = self._coco64.regression_weights[:17]  # (K, V)
+        idx = m.vertex_bone_indices.to(torch.long)  # (V, 9)
+        w = m.vertex_bone_weights.to(torch.float64)  # (V, 9)
+        K = A.shape[0]
+        used = (A != 0).any(0)  # only vertices some keypoint uses
+        A_u, idx_u, w_u = A[:, used], idx[used], w[used]
+        Aw = A_u[:, :, None] * w_u[None]  # (K, Vu, 9)
+        flat_bone = idx_u.reshape(-1)  # (Vu*9,)
+        point_weights = torch.zeros(K, F, dtype=torch.float64).index_add_(1, flat_bone, Aw.reshape(K, -1))
+        template = m.template_vertices.to(torch.float64)[used]  # (Vu, 3)
+        blend = m.blendshapes.to(torch.float64)[:, used]  # (A, Vu, 3)
+
+        def moments_of(points: torch.Tensor) -> torch.Tensor:  # (..., Vu, 3) -> (..., K, F, 3)
+            contrib = Aw[..., None] * points[..., None, :, None, :]  # (..., K, Vu, 9, 3)
+            lead = contrib.shape[:-4]
+            flat = contrib.reshape(*lead, K, -1, 3)
+            out = torch.zeros(*lead, K, F, 3, dtype=torch.float64)
+            return out.index_add_(-2, flat_bone, flat)
+
+        moments0 = moments_of(template)
+        moments = torch.cat([moments_of(blend[a : a + 8]) for a in range(0, blend.shape[0], 8)], 0)
+        return {"point_weights": point_weights, "moments0": moments0, "moments": moments}
+
+    def _rig_inputs(self, basis: dict[str, torch.Tensor], shape: torch.Tensor) -> LbsRigInputs:
+        """LbsRigInputs of the full skeleton for unconstrained ``shape (6,)`` (float64, differentiable)."""
+        m = self._anny64
+        coeffs = _blendshape_coefficients(m, torch.sigmoid(shape)[None])[0]  # (A,)
+        heads = m.template_bone_heads.to(torch.float64) + torch.einsum(
+            "a,afx->fx", coeffs, m.bone_heads_blendshapes.to(torch.float64)
+        )
+        rest_R = _rest_orientations(m, coeffs)  # (F, 3, 3)
+        U = m.reference_bone_orientations.to(torch.float64)
+        A_rest_to_ref = U @ rest_R.transpose(-1, -2)  # (F, 3, 3)
+        # Reference heads: q_c = q_p + A_p (h_c - h_p), A_0 taken as I (Anny's kinematics).
+        parents = self.bone_parents
+        A_chain = A_rest_to_ref.clone()
+        A_chain[0] = torch.eye(3, dtype=torch.float64)
+        q_list = [heads[0]]
+        for c in range(1, len(parents)):
+            p = parents[c]
+            q_list.append(q_list[p] + A_chain[p] @ (heads[c] - heads[p]))
+        q = torch.stack(q_list)
+        c_kc = basis["point_weights"]
+        if "bone_points" in basis:  # keypoints at bone heads: c = 1 on the bone, no offset
+            offsets = torch.zeros(*c_kc.shape, 3, dtype=torch.float64)
+        else:
+            p_kc = basis["moments0"] + torch.einsum("a,akfx->kfx", coeffs, basis["moments"])
+            # r_kc = U_c R_c^T (p_kc - c_kc h_c): the skinning transform's linear part is M_c U_c R_c^T.
+            offsets = torch.einsum("fxy,kfy->kfx", A_rest_to_ref, p_kc - c_kc[..., None] * heads[None])
+        # Only head differences enter the chain; put the root's head at the rig's origin.
+        q = q - q[0]
+        return LbsRigInputs(parents=parents, reference_heads=q, point_weights=c_kc, point_offsets=offsets)
+
+
+def _blendshape_coefficients(m, phenotypes: torch.Tensor) -> torch.Tensor:
+    """Anny's phenotype -> blendshape coefficients (no local changes, no facial actions)."""
+    empty = torch.zeros(phenotypes.shape[0], 0, dtype=phenotypes.dtype)
+    return m._get_phenotype_blendshape_coefficients(phenotypes, empty, empty).to(torch.float64)
+
+
+def _rest_orientations(m, coeffs: torch.Tensor) -> torch.Tensor:
+    """Rest bone orientations ``(F, 3, 3)`` for blendshape coefficients, as Anny's "cached" rest model computes them."""
+    import roma
+
+    if m.bone_orientation != "cached" or m.rest_orientation_refiner is not None:
+        raise BundleBodyError(f"unsupported Anny bone orientation mode {m.bone_orientation!r}")
+    M = m.bone_template_orientation_matrices.to(torch.float64) + torch.einsum(
+        "a,afij->fij", coeffs, m.bone_orientation_blendshapes.to(torch.float64)
+    )
+    R = roma.special_procrustes(M)
+    if m.root_identity_orientation:
+        R = torch.cat([torch.eye(3, dtype=R.dtype)[None], R[1:]], 0)
+    return R
+
+
+def _coco_regressor(m):
+    import anny
+
+    return anny.KeypointsRegressor.coco(m)
+
+
+@functools.lru_cache(maxsize=4)
+def _load_anny(skinning: str | None, dtype: torch.dtype):
+    """Build (or load from bundlebody's cache) Anny's default model in ``dtype``."""
+    import warnings
+
+    configure_anny_cache()
+    first_build = not anny_cache_ready()
+    if first_build:
+        log.warning("Building the Anny body model once (about a minute); later runs load it in under a second.")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import anny
+
+        try:
+            model = anny.Anny().to(dtype)
+        except Exception as error:  # a truncated or corrupt cache file surfaces here
+            raise BundleBodyError(
+                f"could not build the Anny body model ({type(error).__name__}: {error}); "
+                f"delete the cache folder {anny_cache_dir()} and retry",
+                where=str(anny_cache_dir()),
+            ) from error
+    if skinning is not None:
+        model.set_skinning_method(skinning)
+    if first_build:
+        from bundlebody.body.anny_cache import prune_anny_cache
+
+        prune_anny_cache()
+    if not math.isfinite(float(model.template_vertices.sum())):
+        raise BundleBodyError("Anny model data is corrupt (non-finite vertices); delete the cache and retry")
+    return model

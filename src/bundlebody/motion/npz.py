@@ -1,0 +1,151 @@
+"""Reader for the shared mocap corpus's npz files (``shared/data/mocap/npz/<source>/<seq>.npz``).
+
+The format (the corpus README): ``joints3d (F, J, 3)`` float32 metres **Y up**, ``joint_names (J,)``,
+``parents (J,)``, optional ``local_quat_xyzw (F, J, 4)`` (Y-up axes), ``std17 (F, 17, 3)`` +
+``std17_names``, ``glitch_mask (F,)``, ``fps`` and scalar strings (subject, trial, source, licence,
+...). ``read_npz`` converts positions and rotations to the Z-up world (``types.Y_UP_TO_Z_UP``) and
+keeps every other field in ``Motion.metadata`` (``floor_y_p05`` stays the file's Y-up value).
+"""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from bundlebody.body.model import STD17_NAMES
+from bundlebody.errors import BundleBodyError
+from bundlebody.motion.types import Motion, glitch_mask_from_std17, quat_y_up_to_z_up, y_up_to_z_up
+
+_ARRAY_FIELDS = ("joints3d", "joint_names", "parents", "local_quat_xyzw", "std17", "std17_names", "glitch_mask", "fps")
+
+
+def _scalar(value: np.ndarray):
+    v = value.item() if value.ndim == 0 else value.tolist()
+    return v
+
+
+def _fix_undecimated_std17(path: Path, joints: np.ndarray, std17: np.ndarray, mask: np.ndarray | None):
+    """Repair a file whose std17/glitch_mask were left at the original rate when joints3d was decimated.
+
+    Tier-B files of the corpus (``cmu_daz_retargeted``) say "Downsampled by k" and keep ``std17`` and
+    ``glitch_mask`` at k times the frames of ``joints3d``. The repair (``std17[::k]``, a frame is a
+    glitch if any of its k source frames was) is only accepted when every picked std17 joint equals one
+    of the joints3d joints on every frame, which proves the decimation; otherwise this raises.
+    """
+    F, S = len(joints), len(std17)
+    k = S // F if F else 0
+    if k < 2 or -(-S // k) != F:
+        raise BundleBodyError(f"std17 has {S} frames but joints3d has {F}", where=str(path))
+    picked = std17[::k][:F]
+    err = np.linalg.norm(joints[:, :, None, :] - picked[:, None, :, :], axis=-1)  # (F, J, 17)
+    err = np.where(np.isnan(err), np.inf, err)
+    best = err.min(axis=1)  # (F, 17)
+    valid = ~np.all(np.isnan(picked), axis=(0, 2))
+    if not np.all(best[:, valid].max(axis=0) < 1e-4):
+        raise BundleBodyError(f"std17 has {S} frames but joints3d has {F}, and std17[::{k}] is not joints3d", where=str(path))
+    fixed_mask = None
+    if mask is not None and len(mask) == S:
+        padded = np.zeros(F * k, dtype=bool)
+        padded[:S] = mask
+        fixed_mask = padded.reshape(F, k).any(axis=1)
+    return picked, fixed_mask, k
+
+
+def read_npz(path: str | Path) -> Motion:
+    """Read one corpus npz file into a Z-up ``Motion``.
+
+    Raises:
+        BundleBodyError: naming the file (and the field) when it is missing, not a readable npz, lacks
+            ``joints3d``/``fps``, or its fields disagree in shape.
+    """
+    path = Path(path)
+    where = str(path)
+    if not path.is_file():
+        raise BundleBodyError("no such file", where=where)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise BundleBodyError(f"not a readable npz file ({type(exc).__name__}: {exc})", where=where) from None
+    for key in ("joints3d", "fps"):
+        if key not in arrays:
+            raise BundleBodyError(f"missing field {key!r}", where=where)
+
+    joints = np.asarray(arrays["joints3d"], dtype=np.float64)
+    if joints.ndim != 3 or joints.shape[-1] != 3 or joints.shape[0] < 1:
+        raise BundleBodyError(f"field 'joints3d' must be (F, J, 3), got {joints.shape}", where=where)
+    F, J, _ = joints.shape
+    up = str(arrays["up_axis"].item()).lower() if "up_axis" in arrays else "y"
+    if up not in ("y", "z"):
+        raise BundleBodyError(f"field 'up_axis' is {up!r}; only 'y' or 'z' are understood", where=where)
+    units = str(arrays["units"].item()).lower() if "units" in arrays else "metres"
+    if units not in ("metres", "meters", "m"):
+        raise BundleBodyError(f"field 'units' is {units!r}; only metres are understood", where=where)
+    convert = y_up_to_z_up if up == "y" else (lambda a: a)
+
+    names = [str(n) for n in arrays.get("joint_names", np.array([f"joint_{j}" for j in range(J)]))]
+    if len(names) != J:
+        raise BundleBodyError(f"field 'joint_names' has {len(names)} names for {J} joints", where=where)
+    parents = np.asarray(arrays.get("parents", np.full(J, -1)), dtype=np.int64).reshape(-1)
+    if parents.shape != (J,):
+        raise BundleBodyError(f"field 'parents' must be ({J},), got {parents.shape}", where=where)
+    try:
+        fps = float(arrays["fps"])
+    except (TypeError, ValueError):
+        raise BundleBodyError(f"field 'fps' is not a number: {arrays['fps']!r}", where=where) from None
+
+    meta: dict = {"path": where, "fk_convention": None}
+    rot = None
+    if "local_quat_xyzw" in arrays:
+        q = np.asarray(arrays["local_quat_xyzw"], dtype=np.float64)
+        if q.shape != (F, J, 4):
+            raise BundleBodyError(f"field 'local_quat_xyzw' must be {(F, J, 4)}, got {q.shape}", where=where)
+        rot = quat_y_up_to_z_up(q) if up == "y" else q
+
+    mask = np.asarray(arrays["glitch_mask"], dtype=bool).reshape(-1) if "glitch_mask" in arrays else None
+    std = None
+    if "std17" in arrays:
+        raw = np.asarray(arrays["std17"], dtype=np.float64)
+        if raw.ndim != 3 or raw.shape[-1] != 3:
+            raise BundleBodyError(f"field 'std17' must be (F, 17, 3), got {raw.shape}", where=where)
+        std_names = [str(n) for n in arrays.get("std17_names", np.array(STD17_NAMES))]
+        if len(std_names) != raw.shape[1]:
+            raise BundleBodyError(f"field 'std17_names' has {len(std_names)} names for {raw.shape[1]} joints", where=where)
+        if len(raw) != F:
+            raw, fixed, k = _fix_undecimated_std17(path, joints, raw, mask)
+            if mask is not None and len(mask) != F:
+                mask = fixed
+            meta["repaired"] = f"std17 and glitch_mask were at {k}x the joints3d frames; decimated by {k}"
+            warnings.warn(f"{where}: {meta['repaired']}", stacklevel=2)
+        std = np.full((F, len(STD17_NAMES), 3), np.nan)
+        for k_std, nm in enumerate(STD17_NAMES):
+            if nm in std_names:
+                std[:, k_std] = raw[:, std_names.index(nm)]
+        std = convert(std)
+    if mask is not None and mask.shape != (F,):
+        raise BundleBodyError(f"field 'glitch_mask' must be ({F},), got {mask.shape}", where=where)
+    if mask is None and std is not None:
+        mask = glitch_mask_from_std17(std, fps)
+
+    for key, value in arrays.items():
+        if key not in _ARRAY_FIELDS:
+            meta[key] = _scalar(value)
+    meta.setdefault("units", "metres")
+    meta["file_up_axis"] = up
+    meta["up_axis"] = "z"
+    return Motion(
+        joints=convert(joints),
+        fps=fps,
+        joint_names=tuple(names),
+        parents=parents,
+        local_rotations=rot,
+        std17=std,
+        glitch_mask=mask,
+        source=str(meta.get("source", "npz")),
+        name=str(meta.get("trial", path.stem)),
+        subject=str(meta.get("subject", "")),
+        metadata=meta,
+    )
