@@ -186,6 +186,9 @@ def test_json_checks_version_and_fields(tmp_path):
     bad.write_text(json.dumps({**doc, "version": 7}))
     with pytest.raises(BundleBodyError, match=r"bad\.json.*version.*7"):
         read_keypoints(bad)
+    bad.write_text(json.dumps({**doc, "version": math.nan}))
+    with pytest.raises(BundleBodyError, match=r"bad\.json.*'version' must be an integer"):
+        read_keypoints(bad)
     doc["frames"][2]["people"][0]["keypoints"] = doc["frames"][2]["people"][0]["keypoints"][:16]
     bad.write_text(json.dumps(doc))
     with pytest.raises(BundleBodyError, match=r"bad\.json.*frame 2, person 0.*16"):

@@ -482,7 +482,7 @@ def _openpose_frame(file: Path) -> list[tuple[np.ndarray, float]]:
 
 
 def _check_version(version: Any, field: str, where: str) -> None:
-    if not _is_number(version) or version != int(version):
+    if not _is_number(version) or not math.isfinite(version) or version != int(version):
         raise BundleBodyError(f"'{field}' must be an integer, got {version!r}", where=where)
     if int(version) != FORMAT_VERSION:
         newer = " (written by a newer bundlebody?)" if int(version) > FORMAT_VERSION else ""
