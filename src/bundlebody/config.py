@@ -1,0 +1,167 @@
+"""Frozen settings: the energy's weights (the paper's presets), the solver's settings, and TOML I/O."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from bundlebody.errors import BundleBodyError
+
+TERM_LETTERS = {"R": "reprojection", "P": "prior", "T": "temporal"}
+
+
+@dataclass(frozen=True)
+class EnergyWeights:
+    """Weights and robust-function settings of the whole-video energy (paper eq. 1-8, appendix table).
+
+    Units: 2D quantities in *reference pixels* (the frame rescaled so its longest side is
+    ``reference_image_size``, the paper's ~450 px); 3D in metres; the camera in normalised image units
+    (scale and translation divided by half the longest side), as the paper's HMR camera.
+
+    Attributes:
+        lambda_R: reprojection weight.
+        lambda_I: stay-near-initialisation weight.
+        lambda_beta: shape part of the initialisation prior (inside lambda_I).
+        lambda_J: joint-angle (GMM) prior weight.
+        lambda_1, lambda_2, lambda_3: temporal weights on 3D keypoints, 2D projections, camera.
+        tau_R: outlier truncation of a frame's reprojection energy (robust variant), or None.
+        tau_I: outlier truncation of a frame's initialisation energy (robust variant), or None.
+        huber_2d: Huber threshold for 2D residuals, reference px.
+        huber_3d: Huber threshold for 3D residuals, metres.
+        huber_camera: Huber threshold for camera changes, normalised units.
+        huber_shape: Huber threshold for the shape residual, unconstrained units.
+        reprojection: ``"huber"`` (paper §3) or ``"hinge"`` (paper §4: zero below ``hinge_px``, then L1-like).
+        hinge_px: the hinge's dead zone, reference px.
+        camera_translation_cap: robust variant: cap on the camera-translation change penalty, as a
+            fraction of the image width (paper §4: 0.1), or None.
+        penalise_camera_scale: False in the robust variant (paper §4: "we do not penalise camera scaling").
+        use_reprojection, use_prior, use_temporal: switch terms off for ablations (E_R, E_P, E_T).
+        reference_image_size: longest image side, px, that the weights above were tuned for.
+    """
+
+    lambda_R: float = 1e-3
+    lambda_I: float = 10.0
+    lambda_beta: float = 0.2
+    lambda_J: float = 1e-4
+    lambda_1: float = 5.0
+    lambda_2: float = 1e-4
+    lambda_3: float = 2.0
+    tau_R: float | None = None
+    tau_I: float | None = None
+    huber_2d: float = 10.0
+    huber_3d: float = 0.05
+    huber_camera: float = 0.1
+    huber_shape: float = 1.0
+    reprojection: str = "huber"
+    hinge_px: float = 5.0
+    camera_translation_cap: float | None = None
+    penalise_camera_scale: bool = True
+    use_reprojection: bool = True
+    use_prior: bool = True
+    use_temporal: bool = True
+    reference_image_size: float = 450.0
+
+    def with_terms(self, letters: str) -> "EnergyWeights":
+        """The same weights with only the named terms on: any of ``R``, ``P``, ``T`` (comma-separated or not)."""
+        chosen = {c for c in letters.replace(",", "").replace("+", "").upper() if not c.isspace()}
+        unknown = chosen - set(TERM_LETTERS)
+        if unknown or not chosen:
+            raise BundleBodyError(f"terms must be letters from R, P, T (got {letters!r})", where="--terms")
+        return replace(
+            self, use_reprojection="R" in chosen, use_prior="P" in chosen, use_temporal="T" in chosen
+        )
+
+    @property
+    def robust(self) -> bool:
+        """True for the in-the-wild variant (truncations on)."""
+        return self.tau_R is not None or self.tau_I is not None
+
+
+PRESETS: dict[str, EnergyWeights] = {
+    # Paper appendix, Human 3.6M column.
+    "h36m": EnergyWeights(),
+    # Paper appendix, Kinetics column, with the §4 robust changes.
+    "kinetics": EnergyWeights(
+        lambda_I=0.2,
+        lambda_beta=0.05,
+        lambda_1=0.2,
+        lambda_2=1e-3,
+        lambda_3=20.0,
+        tau_R=50.0,
+        tau_I=2e-2,
+        reprojection="hinge",
+        camera_translation_cap=0.1,
+        penalise_camera_scale=False,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Settings of the structured Levenberg-Marquardt solver (and the L-BFGS reference).
+
+    Attributes:
+        max_iterations: iteration cap (LM linearisations; L-BFGS iterations for the reference).
+        relative_tolerance: stop when an accepted step lowers the energy by less than this fraction.
+        gradient_tolerance: stop when the gradient's max-norm falls below this.
+        initial_damping: Marquardt damping factor at the start.
+        min_diagonal: floor of the damped diagonal (keeps flat directions solvable).
+        exact_switch: switch Huber curvature from IRLS weights to exact once a step gains less than
+            this fraction of the energy.
+        threads: torch threads for one clip (1: parallelism comes from running clips side by side).
+    """
+
+    max_iterations: int = 100
+    relative_tolerance: float = 1e-9
+    gradient_tolerance: float = 1e-8
+    initial_damping: float = 1e-3
+    min_diagonal: float = 1e-6
+    exact_switch: float = 1e-3
+    threads: int = 1
+
+
+def preset(name: str) -> EnergyWeights:
+    """A named preset (``h36m`` or ``kinetics``)."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise BundleBodyError(f"unknown preset {name!r} (have {', '.join(PRESETS)})", where="--preset") from None
+
+
+def _overrides(cls: type, table: dict[str, Any], where: str) -> dict[str, Any]:
+    known = {f.name: f for f in fields(cls)}
+    out = {}
+    for key, value in table.items():
+        if key not in known:
+            raise BundleBodyError(f"unknown setting {key!r} (known: {', '.join(sorted(known))})", where=where)
+        out[key] = value
+    return out
+
+
+def load_settings(path: Path, weights: EnergyWeights, solver: SolverConfig) -> tuple[EnergyWeights, SolverConfig]:
+    """Apply a TOML file's ``[energy]`` and ``[solver]`` tables (and an optional top-level ``preset``)."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise BundleBodyError("settings file not found", where=str(path)) from None
+    except tomllib.TOMLDecodeError as error:
+        raise BundleBodyError(f"not valid TOML: {error}", where=str(path)) from None
+    unknown = set(data) - {"preset", "energy", "solver"}
+    if unknown:
+        raise BundleBodyError(f"unknown tables {sorted(unknown)} (use [energy], [solver], preset)", where=str(path))
+    if "preset" in data:
+        weights = preset(str(data["preset"]))
+    weights = replace(weights, **_overrides(EnergyWeights, data.get("energy", {}), f"{path} [energy]"))
+    solver = replace(solver, **_overrides(SolverConfig, data.get("solver", {}), f"{path} [solver]"))
+    return weights, solver
+
+
+def settings_dict(weights: EnergyWeights, solver: SolverConfig) -> dict[str, Any]:
+    """Plain dict of both settings (for fits files and summaries)."""
+    return {"energy": dataclasses.asdict(weights), "solver": dataclasses.asdict(solver)}
+
+
+__all__ = ["EnergyWeights", "SolverConfig", "PRESETS", "preset", "load_settings", "settings_dict"]

@@ -1,0 +1,167 @@
+"""The joint-angle prior: a Gaussian mixture over the optimised bones' rotation vectors (paper eq. 7).
+
+``E_J(theta) = -log sum_g pi_g N(theta; mu_g, Sigma_g)``, evaluated stably with log-sum-exp. For the
+Levenberg-Marquardt solver it also gives the exact gradient and a positive-definite curvature
+``sum_g gamma_g Sigma_g^-1`` (the responsibility-weighted precisions; the terms from the responsibilities'
+own derivatives, which can make the true Hessian indefinite between modes, are left out).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bundlebody.errors import BundleBodyError
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class GaussianMixture:
+    """A Gaussian mixture over D-dimensional vectors.
+
+    Attributes:
+        log_weights: ``(G,)`` log mixture weights (log-sum-exp to 0).
+        means: ``(G, D)``.
+        precision_cholesky: ``(G, D, D)`` lower-triangular ``L_g`` with ``Sigma_g^-1 = L_g L_g^T``.
+        bones: names of the bones whose rotation vectors make up D (3 per bone), or empty.
+        provenance: free text (sources, frame counts, licence).
+    """
+
+    log_weights: torch.Tensor
+    means: torch.Tensor
+    precision_cholesky: torch.Tensor
+    bones: tuple[str, ...] = ()
+    provenance: str = ""
+
+    @property
+    def dim(self) -> int:
+        return int(self.means.shape[1])
+
+    def _log_components(self, x: torch.Tensor) -> torch.Tensor:
+        """``(N, D)`` -> ``(N, G)`` log pi_g + log N(x; mu_g, Sigma_g)."""
+        L = self.precision_cholesky.to(x.dtype)
+        diff = x[:, None, :] - self.means.to(x.dtype)[None]  # (N, G, D)
+        z = torch.einsum("ngd,gde->nge", diff, L)  # rows of L^T diff
+        half_logdet_precision = torch.diagonal(L, dim1=-2, dim2=-1).log().sum(-1)  # (G,)
+        D = self.dim
+        return (
+            self.log_weights.to(x.dtype)
+            + half_logdet_precision
+            - 0.5 * D * math.log(2 * math.pi)
+            - 0.5 * (z * z).sum(-1)
+        )
+
+    def negative_log_likelihood(self, x: torch.Tensor) -> torch.Tensor:
+        """``(N, D)`` -> ``(N,)`` E_J (differentiable)."""
+        return -torch.logsumexp(self._log_components(x), dim=-1)
+
+    def nll_gradient_curvature(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(N, D)`` -> E_J ``(N,)``, its exact gradient ``(N, D)``, and the PSD curvature ``(N, D, D)``."""
+        logc = self._log_components(x)
+        nll = -torch.logsumexp(logc, dim=-1)
+        gamma = torch.softmax(logc, dim=-1)  # responsibilities (N, G)
+        L = self.precision_cholesky.to(x.dtype)
+        precision = L @ L.transpose(-1, -2)  # (G, D, D)
+        diff = x[:, None, :] - self.means.to(x.dtype)[None]
+        grad = torch.einsum("ng,gde,nge->nd", gamma, precision, diff)
+        curvature = torch.einsum("ng,gde->nde", gamma, precision)
+        return nll, grad, curvature
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``n`` samples ``(n, D)``."""
+        comp = torch.multinomial(self.log_weights.exp(), n, replacement=True, generator=generator)
+        eps = torch.randn(n, self.dim, generator=generator, dtype=self.means.dtype)
+        L = self.precision_cholesky[comp]
+        # x = mu + L^-T eps has covariance (L L^T)^-1.
+        offset = torch.linalg.solve_triangular(L.transpose(-1, -2), eps[..., None], upper=True).squeeze(-1)
+        return self.means[comp] + offset
+
+    def save(self, path: Path) -> None:
+        """Write an npz (atomic)."""
+        from bundlebody.io.atomic import atomic_save_npz
+
+        atomic_save_npz(
+            Path(path),
+            format_version=np.array(FORMAT_VERSION),
+            log_weights=self.log_weights.double().numpy(),
+            means=self.means.double().numpy(),
+            precision_cholesky=self.precision_cholesky.double().numpy(),
+            bones=np.array(self.bones, dtype=str),
+            provenance=np.array(self.provenance),
+        )
+
+    @staticmethod
+    def load(path: Path) -> "GaussianMixture":
+        """Read a mixture npz, with errors naming the file and the key at fault."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise BundleBodyError("pose prior file not found", where=str(path)) from None
+        except Exception as error:
+            raise BundleBodyError(f"not a readable pose prior npz ({error})", where=str(path)) from None
+        for key in ("log_weights", "means", "precision_cholesky"):
+            if key not in data:
+                raise BundleBodyError(f"missing key {key!r}", where=str(path))
+        G, D = data["means"].shape
+        if data["log_weights"].shape != (G,) or data["precision_cholesky"].shape != (G, D, D):
+            raise BundleBodyError("inconsistent shapes of log_weights / means / precision_cholesky", where=str(path))
+        return GaussianMixture(
+            log_weights=torch.from_numpy(data["log_weights"]).double(),
+            means=torch.from_numpy(data["means"]).double(),
+            precision_cholesky=torch.from_numpy(data["precision_cholesky"]).double(),
+            bones=tuple(str(b) for b in data.get("bones", np.array([], dtype=str))),
+            provenance=str(data.get("provenance", "")),
+        )
+
+
+def fit_gaussian_mixture(
+    x: torch.Tensor,
+    components: int = 8,
+    iterations: int = 200,
+    seed: int = 0,
+    regularisation: float = 1e-4,
+    bones: tuple[str, ...] = (),
+    provenance: str = "",
+) -> GaussianMixture:
+    """Full-covariance EM on ``x (N, D)`` (float64), k-means++-style seeding with a fixed seed.
+
+    ``regularisation`` (variance units, rad^2) is added to every covariance diagonal.
+    """
+    x = x.double()
+    N, D = x.shape
+    if N < components:
+        raise BundleBodyError(f"need at least {components} samples to fit {components} components, got {N}")
+    g = torch.Generator().manual_seed(seed)
+    centres = [x[torch.randint(N, (1,), generator=g)].squeeze(0)]
+    for _ in range(1, components):
+        d2 = torch.cdist(x, torch.stack(centres)).min(1).values ** 2
+        centres.append(x[torch.multinomial(d2 / d2.sum(), 1, generator=g)].squeeze(0))
+    means = torch.stack(centres)
+    cov = torch.cov(x.T) + regularisation * torch.eye(D, dtype=x.dtype)
+    covs = cov.expand(components, D, D).clone()
+    log_w = torch.full((components,), -math.log(components), dtype=x.dtype)
+    previous = math.inf
+    eye = torch.eye(D, dtype=x.dtype)
+    for _ in range(iterations):
+        Lp = torch.linalg.cholesky(torch.linalg.inv(covs))
+        mix = GaussianMixture(log_w, means, Lp)
+        logc = mix._log_components(x)
+        nll = -torch.logsumexp(logc, -1).mean().item()
+        gamma = torch.softmax(logc, -1)  # (N, G)
+        nk = gamma.sum(0) + 1e-10
+        log_w = (nk / N).log()
+        means = (gamma.T @ x) / nk[:, None]
+        diff = x[:, None, :] - means[None]
+        covs = torch.einsum("ng,ngd,nge->gde", gamma, diff, diff) / nk[:, None, None] + regularisation * eye
+        if abs(previous - nll) < 1e-8 * max(1.0, abs(nll)):
+            break
+        previous = nll
+    Lp = torch.linalg.cholesky(torch.linalg.inv(covs))
+    return GaussianMixture(log_w - torch.logsumexp(log_w, 0), means, Lp, bones=bones, provenance=provenance)
