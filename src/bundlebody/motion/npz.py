@@ -23,8 +23,11 @@ _ARRAY_FIELDS = ("joints3d", "joint_names", "parents", "local_quat_xyzw", "std17
 
 
 def _scalar(value: np.ndarray):
-    v = value.item() if value.ndim == 0 else value.tolist()
-    return v
+    """0-d fields become Python scalars; any other extra array is kept (read-only)."""
+    if value.ndim == 0:
+        return value.item()
+    value.setflags(write=False)
+    return value
 
 
 def _fix_undecimated_std17(path: Path, joints: np.ndarray, std17: np.ndarray, mask: np.ndarray | None):
@@ -36,7 +39,7 @@ def _fix_undecimated_std17(path: Path, joints: np.ndarray, std17: np.ndarray, ma
     of the joints3d joints on every frame, which proves the decimation; otherwise this raises.
     """
     F, S = len(joints), len(std17)
-    k = S // F if F else 0
+    k = round(S / F) if F else 0
     if k < 2 or -(-S // k) != F:
         raise BundleBodyError(f"std17 has {S} frames but joints3d has {F}", where=str(path))
     picked = std17[::k][:F]
@@ -54,8 +57,8 @@ def _fix_undecimated_std17(path: Path, joints: np.ndarray, std17: np.ndarray, ma
     return picked, fixed_mask, k
 
 
-def read_npz(path: str | Path) -> Motion:
-    """Read one corpus npz file into a Z-up ``Motion``.
+def read_npz(path: str | Path, *, max_frames: int | None = None) -> Motion:
+    """Read one corpus npz file into a Z-up ``Motion`` (only its first ``max_frames`` frames if given).
 
     Raises:
         BundleBodyError: naming the file (and the field) when it is missing, not a readable npz, lacks
@@ -136,7 +139,7 @@ def read_npz(path: str | Path) -> Motion:
     meta.setdefault("units", "metres")
     meta["file_up_axis"] = up
     meta["up_axis"] = "z"
-    return Motion(
+    motion = Motion(
         joints=convert(joints),
         fps=fps,
         joint_names=tuple(names),
@@ -149,3 +152,4 @@ def read_npz(path: str | Path) -> Motion:
         subject=str(meta.get("subject", "")),
         metadata=meta,
     )
+    return motion if max_frames is None else motion.frames(0, max(1, int(max_frames)))
