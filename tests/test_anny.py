@@ -58,7 +58,7 @@ def test_fast_path_equals_full_forward_float32(anny32, keypoint_set, seed):
     rig = anny32.keypoint_rig(shape, keypoint_set, shape_derivatives=False)
     fast = rig_keypoints(rig, pose, translation)
     full = anny32.forward(shape, pose, translation, keypoint_set=keypoint_set).keypoints
-    assert fast.dtype == torch.float32
+    assert fast.dtype == torch.float32  # the pose is float32; the rig is cast by rig_keypoints
     assert (fast - full).abs().max().item() < 1e-5
 
 

@@ -109,6 +109,7 @@ class SolverConfig:
         gradient_tolerance: stop when the gradient's max-norm falls below this.
         initial_damping: Marquardt damping factor at the start.
         min_diagonal: floor of the damped diagonal (keeps flat directions solvable).
+        isotropic_damping: weight of the damping's isotropic part (see ``solve.blocks.damping_diagonal``).
         exact_switch: switch Huber curvature from IRLS weights to exact once a step gains less than
             this fraction of the energy.
         threads: torch threads for one clip (1: parallelism comes from running clips side by side).
@@ -119,6 +120,7 @@ class SolverConfig:
     gradient_tolerance: float = 1e-8
     initial_damping: float = 1e-3
     min_diagonal: float = 1e-6
+    isotropic_damping: float = 1.0
     exact_switch: float = 1e-3
     threads: int = 1
 

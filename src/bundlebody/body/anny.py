@@ -37,16 +37,18 @@ log = logging.getLogger(__name__)
 # person upright and facing the camera: X -> x, Y -> z, Z -> -y.
 ANNY_TO_CAMERA = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], dtype=torch.float64)
 
-# The bones the solver optimises (20): root, legs, three spine segments, neck, head, arms. Twist bones,
-# toes, fingers, eyes and the pelvis offsets keep their reference orientation.
+# The bones the solver optimises (16): root, hips, knees, three spine segments, neck, head, clavicles,
+# shoulders, elbows. Wrists and feet are left out because no COCO-17 keypoint lies beyond them: their
+# rotations are unobservable from 2D keypoints (null directions of the normal equations). Twist bones,
+# feet, toes, hands, fingers and eyes keep their reference orientation.
 ANNY_OPTIMISED_BONES: tuple[str, ...] = (
     "root",
-    "upperleg01.L", "lowerleg01.L", "foot.L",
-    "upperleg01.R", "lowerleg01.R", "foot.R",
+    "upperleg01.L", "lowerleg01.L",
+    "upperleg01.R", "lowerleg01.R",
     "spine04", "spine02", "spine01",
     "neck01", "head",
-    "clavicle.L", "upperarm01.L", "lowerarm01.L", "wrist.L",
-    "clavicle.R", "upperarm01.R", "lowerarm01.R", "wrist.R",
+    "clavicle.L", "upperarm01.L", "lowerarm01.L",
+    "clavicle.R", "upperarm01.R", "lowerarm01.R",
 )  # fmt: skip
 
 # std17 joints as Anny bone heads (see the shared mocap README for the source-side definitions).
@@ -154,21 +156,27 @@ class AnnyBody:
 
     # ------------------------------------------------------------------------------------ fast path
     def keypoint_rig(
-        self, shape: torch.Tensor, keypoint_set: str = "coco17", shape_derivatives: bool = True
+        self,
+        shape: torch.Tensor,
+        keypoint_set: str = "coco17",
+        shape_derivatives: bool = True,
+        differentiable: bool = False,
     ) -> KeypointRig:
-        """The fast keypoint path for ``shape (6,)`` (unconstrained), with d/d shape if asked."""
+        """The fast keypoint path for ``shape (6,)`` (unconstrained), float64, with d/d shape if asked
+        (``differentiable=True``: tensors that keep their autograd graph to ``shape``)."""
         if keypoint_set not in self.keypoint_sets:
             raise BundleBodyError(f"unknown keypoint set {keypoint_set!r} (have {sorted(self.keypoint_sets)})")
         basis = self._rig_basis(keypoint_set)
         rig = build_keypoint_rig(
             functools.partial(self._rig_inputs, basis),
-            shape.to(torch.float64),
+            shape if differentiable else shape.to(torch.float64),
             self._optimised_index,
             ANNY_TO_CAMERA,
             self.keypoint_sets[keypoint_set],
             shape_derivatives=shape_derivatives,
+            differentiable=differentiable,
         )
-        return rig.to(self.dtype)
+        return rig  # float64, as computed: callers cast with ``rig.to(dtype)`` where they want to
 
     @functools.lru_cache(maxsize=4)
     def _rig_basis(self, keypoint_set: str) -> dict[str, torch.Tensor]:

@@ -156,7 +156,12 @@ class BodyModel(Protocol):
         ...
 
     def keypoint_rig(
-        self, shape: torch.Tensor, keypoint_set: str = "coco17", shape_derivatives: bool = True
+        self,
+        shape: torch.Tensor,
+        keypoint_set: str = "coco17",
+        shape_derivatives: bool = True,
+        differentiable: bool = False,
     ) -> KeypointRig:
-        """The fast keypoint path for one shape ``(S,)`` (and its derivatives by the shape)."""
+        """The fast keypoint path for one shape ``(S,)`` (and its derivatives by the shape); with
+        ``differentiable=True`` the rig keeps its autograd graph to ``shape`` instead."""
         ...

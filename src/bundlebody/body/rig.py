@@ -87,12 +87,17 @@ def build_keypoint_rig(
     model_to_camera: torch.Tensor,
     names: tuple[str, ...],
     shape_derivatives: bool = True,
+    differentiable: bool = False,
 ) -> KeypointRig:
     """Evaluate a model's rig inputs at ``shape (S,)``, fold them, and (optionally) differentiate by the shape.
 
     The shape derivatives are taken by forward-mode autodiff through ``rig_inputs``, which only touches
-    the small per-(keypoint, bone) tensors, never the mesh.
+    the small per-(keypoint, bone) tensors, never the mesh. With ``differentiable=True`` the rig's tensors
+    instead keep their autograd graph back to ``shape`` (for autograd-based solvers and tests).
     """
+    if differentiable:
+        parents, heads, weights, offsets = fold_to_optimised(rig_inputs(shape), optimised)
+        return KeypointRig(parents, heads, weights, offsets, model_to_camera.to(heads.dtype), None, None, names)
 
     def folded(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _, heads, _, offsets = fold_to_optimised(rig_inputs(s), optimised)

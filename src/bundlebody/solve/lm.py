@@ -1,0 +1,297 @@
+"""Structured Levenberg-Marquardt for the whole-video energy.
+
+Per iteration: one linearisation from the fast keypoint path's analytic Jacobians (batched over frames),
+Huber curvature from IRLS weights until steps stop paying (then exact curvature), the damped normal
+equations assembled per frame and per neighbouring pair, one O(T) block-tridiagonal solve with a Schur
+complement on the shape, and steps accepted only when the true energy decreases (Nielsen's damping rule).
+The gradient is always exact, so the fixed point is the energy's true minimum.
+
+Unknowns per frame ``z_t = [pose (3B), camera (3)]``, camera in reference pixels; plus the clip's shape.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import torch
+
+from bundlebody.body.rig import rig_jacobians, subtree_matrix
+from bundlebody.config import SolverConfig
+from bundlebody.energy.robust import Robust
+from bundlebody.solve.blocks import ArrowSystem, damped, damping_diagonal, solve_arrow
+from bundlebody.solve.problem import BodyParams, EnergyBreakdown, Problem, energy
+
+
+@dataclass
+class IterationRecord:
+    """One LM iteration: energy after it, whether its step was taken, damping, and timings (s)."""
+
+    iteration: int
+    energy: float
+    accepted: bool
+    damping: float
+    curvature: str
+    jacobian_s: float
+    assembly_s: float
+    solve_s: float
+    evaluate_s: float
+
+
+@dataclass
+class SolveReport:
+    """What a solve did: the per-iteration log, the stopping reason, and totals."""
+
+    solver: str
+    iterations: list[IterationRecord] = field(default_factory=list)
+    initial_energy: float = float("nan")
+    final_energy: float = float("nan")
+    stop_reason: str = ""
+    seconds: float = 0.0
+    evaluations: int = 0
+
+    @property
+    def accepted(self) -> int:
+        return sum(r.accepted for r in self.iterations)
+
+    @property
+    def rejected(self) -> int:
+        return sum(not r.accepted for r in self.iterations)
+
+    def timing_breakdown(self) -> dict[str, float]:
+        keys = ("jacobian_s", "assembly_s", "solve_s", "evaluate_s")
+        return {k: sum(getattr(r, k) for r in self.iterations) for k in keys}
+
+
+class _Accumulator:
+    """Gauss-Newton blocks being summed term by term (see ``blocks.ArrowSystem``)."""
+
+    def __init__(self, T: int, n: int, S: int, dtype: torch.dtype) -> None:
+        self.D = torch.zeros(T, n, n, dtype=dtype)
+        self.L = torch.zeros(max(T - 1, 0), n, n, dtype=dtype)
+        self.C = torch.zeros(T, n, S, dtype=dtype)
+        self.E = torch.zeros(S, S, dtype=dtype)
+        self.gz = torch.zeros(T, n, dtype=dtype)
+        self.gb = torch.zeros(S, dtype=dtype)
+
+    def unary(self, J: torch.Tensor, Jb: torch.Tensor | None, d: torch.Tensor, w: torch.Tensor) -> None:
+        """Residuals of one frame each: ``J (T, m, n)``, ``Jb (T, m, S)``, derivative ``d = rho'(r) (T, m)``,
+        curvature weights ``w (T, m)`` (energy weights already folded into d and w)."""
+        Jw = J * w[..., None]
+        self.D += J.transpose(1, 2) @ Jw
+        self.gz += torch.einsum("tmn,tm->tn", J, d)
+        if Jb is not None:
+            self.C += Jw.transpose(1, 2) @ Jb
+            self.E += torch.einsum("tms,tm,tmr->sr", Jb, w, Jb)
+            self.gb += torch.einsum("tms,tm->s", Jb, d)
+
+    def pair(self, J: torch.Tensor, Jb: torch.Tensor | None, d: torch.Tensor, w: torch.Tensor) -> None:
+        """Residuals ``f(z_t) - f(z_t-1)`` for t = 1..T-1: per-frame ``J (T, m, n)``, ``Jb (T, m, S)`` of f;
+        ``d, w (T-1, m)`` for the pairs."""
+        A, P = J[1:], J[:-1]  # d r / d z_t and -d r / d z_t-1
+        Aw, Pw = A * w[..., None], P * w[..., None]
+        self.D[1:] += A.transpose(1, 2) @ Aw
+        self.D[:-1] += P.transpose(1, 2) @ Pw
+        self.L -= A.transpose(1, 2) @ Pw
+        self.gz[1:] += torch.einsum("tmn,tm->tn", A, d)
+        self.gz[:-1] -= torch.einsum("tmn,tm->tn", P, d)
+        if Jb is not None:
+            Bd = Jb[1:] - Jb[:-1]  # (T-1, m, S)
+            self.C[1:] += Aw.transpose(1, 2) @ Bd
+            self.C[:-1] -= Pw.transpose(1, 2) @ Bd
+            self.E += torch.einsum("tms,tm,tmr->sr", Bd, w, Bd)
+            self.gb += torch.einsum("tms,tm->s", Bd, d)
+
+    def system(self) -> ArrowSystem:
+        return ArrowSystem(self.D, self.L, self.C, self.E, self.gz, self.gb)
+
+
+def _robust_parts(rho: Robust, r: torch.Tensor, curvature: str) -> tuple[torch.Tensor, torch.Tensor]:
+    return rho.derivative(r), (rho.irls_weight(r) if curvature == "irls" else rho.exact_curvature(r))
+
+
+def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> tuple[ArrowSystem, EnergyBreakdown, dict[str, float]]:
+    """The Gauss-Newton system at ``params`` and the energy there (``curvature``: ``"irls"`` or ``"exact"``)."""
+    t0 = time.perf_counter()
+    w = problem.weights
+    rho = problem.robust_functions()
+    body = problem.body
+    rig = body.keypoint_rig(params.shape, "coco17", shape_derivatives=True).to(torch.float64)
+    jac = rig_jacobians(rig, params.pose, subtree=_subtree(rig))
+    t1 = time.perf_counter()
+    T, K = jac.keypoints.shape[:2]
+    B = params.pose.shape[1]
+    n = 3 * B + 3
+    S = params.shape.shape[0]
+    X = jac.keypoints
+    s = params.camera[:, 0]
+    x = s[:, None, None] * X[..., :2] + params.camera[:, None, 1:]
+    # 3D keypoint Jacobian by z_t: pose columns, zero camera columns.
+    JX = torch.zeros(T, K, 3, n, dtype=X.dtype)
+    JX[..., : 3 * B] = jac.d_pose.reshape(T, K, 3, 3 * B)
+    JXb = jac.d_shape  # (T, K, 3, S)
+    # 2D: x = s X[:2] + t.
+    Jx = torch.zeros(T, K, 2, n, dtype=X.dtype)
+    Jx[..., : 3 * B] = s[:, None, None, None] * JX[..., :2, : 3 * B]
+    Jx[..., 3 * B] = X[..., :2]
+    Jx[..., 0, 3 * B + 1] = 1.0
+    Jx[..., 1, 3 * B + 2] = 1.0
+    Jxb = s[:, None, None, None] * JXb[..., :2, :]
+    JX, JXb = JX.reshape(T, 3 * K, n), JXb.reshape(T, 3 * K, S)
+    Jx, Jxb = Jx.reshape(T, 2 * K, n), Jxb.reshape(T, 2 * K, S)
+    X3, x2 = X.reshape(T, 3 * K), x.reshape(T, 2 * K)
+    acc = _Accumulator(T, n, S, X.dtype)
+    current = energy(problem, params, rig)
+
+    if w.use_reprojection:
+        r = x2 - problem.keypoints_2d.reshape(T, 2 * K)
+        d, c = _robust_parts(rho["2d"], r, curvature)
+        conf = problem.confidences.repeat_interleave(2, dim=1) * w.lambda_R
+        if w.tau_R is not None:  # truncated frames are constant: no gradient, no curvature
+            conf = conf * (current.reprojection_untruncated < w.tau_R).to(conf.dtype)[:, None]
+        acc.unary(Jx, Jxb, conf * d, conf * c)
+    if w.use_prior:
+        r = X3 - problem.keypoints_3d_init.reshape(T, 3 * K)
+        d, c = _robust_parts(rho["3d"], r, curvature)
+        scale = torch.full((T, 1), w.lambda_I, dtype=X.dtype)
+        if w.tau_I is not None:
+            scale = scale * (current.terms["E_I"] < w.tau_I).to(X.dtype)[:, None]
+        acc.unary(JX, JXb, scale * d, scale * c)
+        rb = params.shape - problem.init.shape
+        db, cb = _robust_parts(rho["shape"], rb, curvature)
+        k = w.lambda_beta * scale.sum()  # lambda_I lambda_beta, counted once per (untruncated) frame
+        acc.gb += k * db
+        acc.E += torch.diag(k * cb)
+        if problem.prior is not None:
+            _, grad, curv = problem.prior.nll_gradient_curvature(params.pose[:, 1:].reshape(T, -1))
+            acc.gz[:, 3 : 3 * B] += w.lambda_J * grad
+            acc.D[:, 3 : 3 * B, 3 : 3 * B] += w.lambda_J * curv
+    if w.use_temporal and T > 1:
+        r = X3[1:] - X3[:-1]
+        d, c = _robust_parts(rho["3d"], r, curvature)
+        acc.pair(JX, JXb, w.lambda_1 * d, w.lambda_1 * c)
+        r = x2[1:] - x2[:-1]
+        d, c = _robust_parts(rho["2d_temporal"], r, curvature)
+        acc.pair(Jx, Jxb, w.lambda_2 * d, w.lambda_2 * c)
+        _camera_pair(acc, problem, params, curvature, n)
+    t2 = time.perf_counter()
+    return acc.system(), current, {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
+
+
+def _camera_pair(acc: _Accumulator, problem: Problem, params: BodyParams, curvature: str, n: int) -> None:
+    """E_T's camera part: residuals ``(Omega_t - Omega_t-1) / unit`` on the camera columns."""
+    w = problem.weights
+    unit = problem.camera_unit
+    r = (params.camera[1:] - params.camera[:-1]) / unit  # (T-1, 3)
+    rho = problem.robust_functions()["camera"]
+    d, c = _robust_parts(rho, r, curvature)
+    if w.camera_translation_cap is not None:
+        cap = w.camera_translation_cap * problem.image_size[0] * problem.pixel_scale / unit
+        capped = torch.zeros_like(r, dtype=torch.bool)
+        capped[:, 1:] = rho.value(r[:, 1:]) >= rho.value(torch.tensor(cap, dtype=r.dtype))
+        d, c = torch.where(capped, 0.0, d), torch.where(capped, 0.0, c)
+    if not w.penalise_camera_scale:
+        d[:, 0] = 0.0
+        c[:, 0] = 0.0
+    T = params.camera.shape[0]
+    J = torch.zeros(T, 3, n, dtype=r.dtype)
+    J[:, torch.arange(3), n - 3 + torch.arange(3)] = 1.0 / unit
+    acc.pair(J, None, w.lambda_3 * d, w.lambda_3 * c)
+
+
+_SUBTREES: dict[int, torch.Tensor] = {}
+
+
+def _subtree(rig) -> torch.Tensor:
+    key = hash(tuple(rig.parents.tolist()))
+    if key not in _SUBTREES:
+        _SUBTREES[key] = subtree_matrix(rig.parents)
+    return _SUBTREES[key]
+
+
+def _apply_step(params: BodyParams, dz: torch.Tensor, db: torch.Tensor) -> BodyParams:
+    T, B = params.pose.shape[:2]
+    return BodyParams(
+        shape=params.shape + db,
+        pose=params.pose + dz[:, : 3 * B].reshape(T, B, 3),
+        camera=params.camera + dz[:, 3 * B :],
+    )
+
+
+def solve_lm(
+    problem: Problem,
+    start: BodyParams | None = None,
+    config: SolverConfig = SolverConfig(),
+    progress: Callable[[IterationRecord], None] | None = None,
+) -> tuple[BodyParams, SolveReport]:
+    """Minimise the problem's energy from ``start`` (default: its initialisation); returns params (solver units).
+
+    ``progress`` is called with each iteration's record (the CLI draws its progress bar from it).
+    """
+    torch.set_num_threads(config.threads)
+    t_start = time.perf_counter()
+    params = (start or problem.init).to(torch.float64).detach()
+    report = SolveReport(solver="lm")
+    damping = config.initial_damping
+    nu = 2.0
+    curvature = "irls"
+    system, current, timing = linearise(problem, params, curvature)
+    e_current = float(current.total)
+    report.initial_energy = e_current
+    report.evaluations = 1
+    for iteration in range(1, config.max_iterations + 1):
+        grad_norm = max(float(system.gradient_frames.abs().max()), float(system.gradient_shape.abs().max()) if system.gradient_shape.numel() else 0.0)
+        if grad_norm < config.gradient_tolerance:
+            report.stop_reason = f"gradient max-norm {grad_norm:.2e} < {config.gradient_tolerance:g}"
+            break
+        t0 = time.perf_counter()
+        try:
+            dz, db = solve_arrow(damped(system, damping, config.min_diagonal, config.isotropic_damping))
+        except torch.linalg.LinAlgError:
+            damping *= nu
+            nu *= 2
+            report.iterations.append(IterationRecord(iteration, e_current, False, damping, curvature, 0, 0, time.perf_counter() - t0, 0))
+            continue
+        t1 = time.perf_counter()
+        trial = _apply_step(params, dz, db)
+        rig = problem.body.keypoint_rig(trial.shape, "coco17", shape_derivatives=False).to(torch.float64)
+        e_trial = float(energy(problem, trial, rig).total)
+        report.evaluations += 1
+        t2 = time.perf_counter()
+        # Predicted decrease of the damped quadratic model: 1/2 delta^T (mu diag delta - g).
+        step = torch.cat([dz.reshape(-1), db])
+        d_scale, e_scale = damping_diagonal(system, config.min_diagonal, config.isotropic_damping)
+        H_diag = torch.cat([d_scale.reshape(-1), e_scale])
+        g = torch.cat([system.gradient_frames.reshape(-1), system.gradient_shape])
+        predicted = 0.5 * float(step @ (damping * H_diag * step - g))
+        gain = (e_current - e_trial) / predicted if predicted > 0 else -1.0
+        accepted = e_trial < e_current and torch.isfinite(torch.tensor(e_trial)).item()
+        record = IterationRecord(iteration, e_trial if accepted else e_current, accepted, damping, curvature,
+                                 timing["jacobian_s"], timing["assembly_s"], t1 - t0, t2 - t1)  # fmt: skip
+        report.iterations.append(record)
+        if progress is not None:
+            progress(record)
+        if accepted:
+            relative = (e_current - e_trial) / max(abs(e_current), 1e-300)
+            params, e_previous, e_current = trial, e_current, e_trial
+            damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3) if gain > 0 else 1.0
+            nu = 2.0
+            if curvature == "irls" and relative < config.exact_switch:
+                curvature = "exact"
+            if relative < config.relative_tolerance:
+                report.stop_reason = f"relative energy change {relative:.2e} < {config.relative_tolerance:g}"
+                break
+            system, _, timing = linearise(problem, params, curvature)
+            report.evaluations += 1
+        else:
+            damping *= nu
+            nu *= 2
+            if damping > 1e16:
+                report.stop_reason = "damping grew past 1e16 (no decrease possible at this precision)"
+                break
+    else:
+        report.stop_reason = f"iteration cap {config.max_iterations}"
+    report.final_energy = e_current
+    report.seconds = time.perf_counter() - t_start
+    return params, report

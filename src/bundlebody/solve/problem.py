@@ -1,0 +1,206 @@
+"""One whole-video fitting problem: observations, initialisation, weights, and the total energy (eq. 1).
+
+Internally 2D quantities are in *reference pixels*: image pixels times ``reference_image_size /
+max(width, height)``, so the paper's weights (tuned on ~450 px frames) mean the same on any video. The
+camera ``[s, tx, ty]`` stays in image pixels at the interface; its temporal term uses normalised units
+(divided by half the reference size, as HMR's camera).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+
+from bundlebody.body.model import BodyModel, KeypointRig
+from bundlebody.body.rig import rig_keypoints
+from bundlebody.camera import weak_perspective_project
+from bundlebody.config import EnergyWeights
+from bundlebody.energy import terms
+from bundlebody.energy.robust import Robust
+from bundlebody.errors import BundleBodyError
+from bundlebody.prior.gmm import GaussianMixture
+
+TERM_NAMES = ("E_R", "E_I", "E_J", "E_T3d", "E_T2d", "E_Tcam")
+"""Per-frame energy terms, in the order they are reported."""
+
+
+@dataclass(frozen=True)
+class BodyParams:
+    """The unknowns of one clip.
+
+    Attributes:
+        shape: ``(S,)`` unconstrained shape, one for the clip.
+        pose: ``(T, B, 3)`` axis-angle of the optimised bones (root = global rotation, camera axes).
+        camera: ``(T, 3)`` weak-perspective ``[s px/m, tx px, ty px]``: ``x = s X[:2] + t``.
+    """
+
+    shape: torch.Tensor
+    pose: torch.Tensor
+    camera: torch.Tensor
+
+    @property
+    def frames(self) -> int:
+        return int(self.pose.shape[0])
+
+    def to(self, dtype: torch.dtype) -> "BodyParams":
+        return BodyParams(self.shape.to(dtype), self.pose.to(dtype), self.camera.to(dtype))
+
+    def detach(self) -> "BodyParams":
+        return BodyParams(self.shape.detach().clone(), self.pose.detach().clone(), self.camera.detach().clone())
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything the energy needs, in solver units (float64, reference pixels).
+
+    Attributes:
+        body: the body model.
+        keypoints_2d: ``(T, K, 2)`` detections, reference px.
+        confidences: ``(T, K)`` in [0, 1] (0 = missing).
+        init: the initial estimate (its camera in reference px).
+        keypoints_3d_init: ``(T, K, 3)`` m, the initial estimate's keypoints (X~ of eq. 8).
+        weights: energy weights.
+        prior: the joint-angle GMM over the non-root optimised bones, or None (E_J then off).
+        pixel_scale: reference px per image px.
+        image_size: ``(width, height)`` image px.
+    """
+
+    body: BodyModel
+    keypoints_2d: torch.Tensor
+    confidences: torch.Tensor
+    init: BodyParams
+    keypoints_3d_init: torch.Tensor
+    weights: EnergyWeights
+    prior: GaussianMixture | None
+    pixel_scale: float
+    image_size: tuple[float, float]
+
+    @property
+    def frames(self) -> int:
+        return int(self.keypoints_2d.shape[0])
+
+    @property
+    def camera_unit(self) -> float:
+        """Reference px per normalised camera unit (half the reference image size)."""
+        return 0.5 * self.weights.reference_image_size
+
+    def robust_functions(self) -> dict[str, Robust]:
+        w = self.weights
+        dead = w.hinge_px if w.reprojection == "hinge" else 0.0
+        return {
+            "2d": Robust(w.huber_2d, dead),
+            "2d_temporal": Robust(w.huber_2d),
+            "3d": Robust(w.huber_3d),
+            "camera": Robust(w.huber_camera),
+            "shape": Robust(w.huber_shape),
+        }
+
+
+def make_problem(
+    body: BodyModel,
+    keypoints_2d: torch.Tensor,
+    confidences: torch.Tensor,
+    init: BodyParams,
+    weights: EnergyWeights,
+    image_size: tuple[float, float],
+    prior: GaussianMixture | None = None,
+) -> Problem:
+    """Build a Problem from image-pixel inputs: ``keypoints_2d (T, K, 2)`` px, ``confidences (T, K)``,
+    ``init`` with its camera in image px. Missing or non-finite keypoints get confidence 0."""
+    T = keypoints_2d.shape[0]
+    if T == 0:
+        raise BundleBodyError("the clip has no frames", where="keypoints")
+    if init.pose.shape[0] != T or init.camera.shape != (T, 3):
+        raise BundleBodyError(f"initialisation has {init.pose.shape[0]} frames, keypoints have {T}", where="init")
+    kp = keypoints_2d.to(torch.float64)
+    conf = confidences.to(torch.float64).clone()
+    bad = ~torch.isfinite(kp).all(-1) | ~torch.isfinite(conf)
+    conf[bad] = 0.0
+    conf = conf.clamp(0.0, 1.0)
+    kp = torch.where(bad[..., None], torch.zeros_like(kp), kp)
+    longest = float(max(image_size))
+    if not longest > 0:
+        raise BundleBodyError(f"image size must be positive, got {image_size}", where="image_size")
+    scale = weights.reference_image_size / longest
+    init64 = init.to(torch.float64)
+    init_ref = replace(init64, camera=init64.camera * scale)
+    if prior is not None and prior.dim != 3 * (len(body.optimised_bones) - 1):
+        raise BundleBodyError(
+            f"pose prior has dimension {prior.dim}, the body model's non-root optimised bones need "
+            f"{3 * (len(body.optimised_bones) - 1)}",
+            where="prior",
+        )
+    rig = body.keypoint_rig(init64.shape, "coco17", shape_derivatives=False).to(torch.float64)
+    X_init = rig_keypoints(rig, init64.pose)
+    return Problem(
+        body=body,
+        keypoints_2d=kp * scale,
+        confidences=conf,
+        init=init_ref,
+        keypoints_3d_init=X_init,
+        weights=weights,
+        prior=prior,
+        pixel_scale=scale,
+        image_size=(float(image_size[0]), float(image_size[1])),
+    )
+
+
+@dataclass(frozen=True)
+class EnergyBreakdown:
+    """Per-frame energies ``terms[name] (T,)`` (see TERM_NAMES), and the keypoints they came from.
+
+    Attributes:
+        terms: per-frame energy of each term (zero where a term is switched off).
+        keypoints_3d: ``(T, K, 3)`` m, camera frame.
+        keypoints_2d: ``(T, K, 2)`` reference px.
+        reprojection_untruncated: ``(T,)`` E_R before the robust truncation at tau_R.
+    """
+
+    terms: dict[str, torch.Tensor]
+    keypoints_3d: torch.Tensor
+    keypoints_2d: torch.Tensor
+    reprojection_untruncated: torch.Tensor
+
+    @property
+    def per_frame(self) -> torch.Tensor:
+        return sum(self.terms.values())
+
+    @property
+    def total(self) -> torch.Tensor:
+        return self.per_frame.sum()
+
+
+def energy(problem: Problem, params: BodyParams, rig: KeypointRig) -> EnergyBreakdown:
+    """The total energy of eq. 1 per frame and per term, for ``params`` (solver units) and its shape's ``rig``.
+
+    Differentiable in ``params`` (and in the rig, when it was built differentiably from the shape).
+    """
+    w = problem.weights
+    rho = problem.robust_functions()
+    X = rig_keypoints(rig, params.pose)
+    x = weak_perspective_project(X, params.camera)
+    zero = torch.zeros(problem.frames, dtype=X.dtype)
+    out: dict[str, torch.Tensor] = {name: zero for name in TERM_NAMES}
+    e_r = zero
+    if w.use_reprojection:
+        e_r = terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, w.lambda_R, rho["2d"])
+        out["E_R"] = e_r if w.tau_R is None else e_r.clamp_max(w.tau_R)
+    if w.use_prior:
+        e_i = terms.initialisation_energy(
+            X, problem.keypoints_3d_init, params.shape, problem.init.shape,
+            w.lambda_I, w.lambda_beta, rho["3d"], rho["shape"],
+        )  # fmt: skip
+        out["E_I"] = e_i if w.tau_I is None else e_i.clamp_max(w.tau_I)
+        if problem.prior is not None:
+            out["E_J"] = terms.joint_angle_energy(params.pose[:, 1:].reshape(problem.frames, -1), problem.prior, w.lambda_J)
+    if w.use_temporal and problem.frames > 1:
+        out["E_T3d"] = terms.temporal_keypoint_energy(X, w.lambda_1, rho["3d"])
+        out["E_T2d"] = terms.temporal_keypoint_energy(x, w.lambda_2, rho["2d_temporal"])
+        cap = None
+        if w.camera_translation_cap is not None:
+            cap = w.camera_translation_cap * problem.image_size[0] * problem.pixel_scale / problem.camera_unit
+        out["E_Tcam"] = terms.temporal_camera_energy(
+            params.camera / problem.camera_unit, w.lambda_3, rho["camera"], w.penalise_camera_scale, cap
+        )
+    return EnergyBreakdown(terms=out, keypoints_3d=X, keypoints_2d=x, reprojection_untruncated=e_r)
