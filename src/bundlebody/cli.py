@@ -1,0 +1,273 @@
+"""The ``bundlebody`` command line: the only module that knows about the terminal."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from bundlebody._version import __version__
+from bundlebody.errors import BundleBodyError
+
+app = typer.Typer(
+    name="bundlebody",
+    help="Whole-video bundle adjustment of a parametric body model: 2D keypoints in, temporally consistent 3D bodies out.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"bundlebody {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """bundlebody: whole-video bundle adjustment (Arnab et al., CVPR 2019), offline and licence-clean."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _fail(error: Exception) -> None:
+    typer.echo(f"error: {error}", err=True)
+    raise typer.Exit(code=2)
+
+
+class _Waiting:
+    """A one-line elapsed-time indicator for work that reports no progress of its own (Anny's first build)."""
+
+    def __init__(self, message: str, enabled: bool) -> None:
+        self.message, self.enabled = message, enabled
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        start = time.perf_counter()
+        while not self._stop.wait(1.0):
+            sys.stderr.write(f"\r{self.message} {time.perf_counter() - start:4.0f} s")
+            sys.stderr.flush()
+
+    def __enter__(self) -> "_Waiting":
+        if self.enabled:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self.enabled:
+            self._thread.join()
+            sys.stderr.write("\n")
+
+
+def load_body(quiet: bool = False):
+    """The default body model, with a visible timer during its one-off first build."""
+    from bundlebody.body.anny_cache import anny_cache_ready
+
+    first = not anny_cache_ready()
+    with _Waiting("building the Anny body model once (about a minute)...", enabled=first and not quiet):
+        from bundlebody.body.anny import AnnyBody
+
+        return AnnyBody()
+
+
+def _default_prior(body, quiet: bool):
+    try:
+        from bundlebody.prior.files import load_pose_prior
+    except ImportError:
+        return None
+    try:
+        return load_pose_prior("cmu")
+    except BundleBodyError as error:
+        if not quiet:
+            typer.echo(f"warning: no pose prior ({error}); E_J is off", err=True)
+        return None
+
+
+@app.command()
+def doctor() -> None:
+    """Print what is installed (body models, caches, threads) and what is missing, with the fix for each."""
+    import platform
+
+    import torch
+
+    from bundlebody.body import anny_cache
+
+    ok = True
+    typer.echo(f"bundlebody {__version__} on Python {platform.python_version()}, torch {torch.__version__}")
+    typer.echo(f"threads: torch {torch.get_num_threads()}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
+    try:
+        import anny  # noqa: F401
+        from importlib.metadata import version
+
+        typer.echo(f"[ok] body model Anny {version('anny')} (Apache-2.0 code, CC0 assets)")
+    except ImportError:
+        ok = False
+        typer.echo("[missing] Anny: pip install anny==0.6.2")
+    cache = anny_cache.anny_cache_dir()
+    if anny_cache.anny_cache_ready():
+        typer.echo(f"[ok] Anny cache {cache} ({anny_cache.cache_size_bytes() / 1e6:.0f} MB)")
+    else:
+        typer.echo(f"[todo] Anny cache not built yet at {cache}: run `bundlebody demo` (first build about a minute)")
+    try:
+        import warp  # noqa: F401
+
+        typer.echo("[ok] warp-lang (fast CPU skinning for the full mesh)")
+    except ImportError:
+        typer.echo("[optional] warp-lang missing: dense torch skinning is used (slower): pip install warp-lang")
+    try:
+        from bundlebody.prior.files import available_priors
+
+        names = available_priors()
+        typer.echo(f"[ok] pose priors: {', '.join(names)}" if names else "[missing] pose prior files")
+    except ImportError:
+        typer.echo("[missing] pose prior: not shipped in this version (E_J off unless --prior PATH)")
+    typer.echo("[optional] SMPL-family models: pass your own SMPL/SMPL-H/SMPL-X .pkl or .npz file (never bundled)")
+    raise typer.Exit(code=0 if ok else 1)
+
+
+@app.command()
+def fit(
+    input: Path = typer.Argument(..., help="2D keypoints: COCO results JSON, OpenPose JSON folder, or bundlebody npz/JSON."),
+    out: Path = typer.Option(..., "--out", help="Output folder (fits.npz, summary.json)."),
+    solver: str = typer.Option("lm", help="lm | lbfgs | none (none writes the initialisation unchanged)."),
+    preset: str = typer.Option("h36m", help="Energy weights from the paper's table: h36m | kinetics."),
+    terms: str = typer.Option("R,P,T", help="Energy terms to use: R (reprojection), P (prior), T (temporal)."),
+    init: str = typer.Option("rest", help="rest | file:PATH (npz with shape, pose, camera) | lifter."),
+    max_iters: Optional[int] = typer.Option(None, "--max-iters", help="Iteration cap."),
+    config: Optional[Path] = typer.Option(None, help="TOML file with [energy] and [solver] overrides."),
+    prior: Optional[Path] = typer.Option(None, help="Pose prior npz (default: the shipped CMU prior)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
+) -> None:
+    """Fit the body model to one person's 2D keypoints over a whole clip (the highest-scoring person per frame)."""
+    try:
+        _fit(input, out, solver, preset, terms, init, max_iters, config, prior, quiet)
+    except BundleBodyError as error:
+        _fail(error)
+
+
+def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet) -> None:
+    from dataclasses import replace
+
+    import torch
+    from tqdm import tqdm
+
+    from bundlebody.config import SolverConfig, load_settings, preset
+    from bundlebody.fitting import fit_keypoints
+    from bundlebody.io.fits import write_fit
+    from bundlebody.io.keypoints import read_keypoints
+    from bundlebody.prior.gmm import GaussianMixture
+
+    weights = preset(preset_name).with_terms(terms)
+    solver_config = SolverConfig()
+    if config is not None:
+        weights, solver_config = load_settings(config, weights, solver_config)
+    if max_iters is not None:
+        solver_config = replace(solver_config, max_iterations=max_iters)
+    sequence = read_keypoints(input)
+    keypoints = torch.from_numpy(sequence.best_person()).to(torch.float64)
+    if keypoints.shape[0] == 0:
+        raise BundleBodyError("the keypoint file has no frames", where=str(input))
+    image_size = _image_size(sequence, keypoints, input, quiet)
+    body = load_body(quiet)
+    prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    start = _initialisation(init, body, keypoints)
+    bar = None if quiet else tqdm(total=solver_config.max_iterations, desc=f"{solver} iterations", unit="it", leave=False)
+
+    def progress(record) -> None:
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(energy=f"{record.energy:.4g}")
+
+    result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress)
+    if bar is not None:
+        bar.close()
+    npz, summary = write_fit(out, result, body, fps=sequence.fps, extra_summary={"input": str(input)})
+    if not quiet:
+        typer.echo(
+            f"{result.frames} frames, energy {result.report.initial_energy:.4g} -> {result.energy_total:.4g} "
+            f"in {len(result.report.iterations)} iterations ({result.report.seconds:.2f} s); wrote {npz} and {summary}"
+        )
+
+
+def _image_size(sequence, keypoints, input, quiet) -> tuple[float, float]:
+    if sequence.image_size is not None:
+        return float(sequence.image_size[0]), float(sequence.image_size[1])
+    seen = keypoints[..., 2] > 0
+    if not bool(seen.any()):
+        raise BundleBodyError("no keypoint has a non-zero confidence", where=str(input))
+    xy = keypoints[..., :2][seen]
+    size = (float(xy[:, 0].max()) * 1.05 + 1.0, float(xy[:, 1].max()) * 1.05 + 1.0)
+    if not quiet:
+        typer.echo(f"note: {input} gives no image size; using {size[0]:.0f} x {size[1]:.0f} px from the keypoints' extent", err=True)
+    return size
+
+
+def _initialisation(init: str, body, keypoints):
+    from bundlebody.fitting import rest_initialisation
+
+    if init == "rest":
+        return rest_initialisation(body, keypoints)
+    if init.startswith("file:"):
+        return _read_init_file(Path(init[5:]), body, keypoints.shape[0])
+    if init == "lifter":
+        raise BundleBodyError("the per-frame lifter is not shipped in this version yet; use --init rest or file:PATH", where="--init")
+    raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
+
+
+def _read_init_file(path: Path, body, frames: int):
+    import numpy as np
+    import torch
+
+    from bundlebody.solve.problem import BodyParams
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise BundleBodyError("initialisation file not found", where=str(path)) from None
+    except Exception as error:
+        raise BundleBodyError(f"not a readable npz ({error})", where=str(path)) from None
+    B = len(body.optimised_bones)
+    for key, shape in (("pose", (frames, B, 3)), ("camera", (frames, 3)), ("shape", (body.shape_dim,))):
+        if key not in data:
+            raise BundleBodyError(f"missing key {key!r}", where=str(path))
+        if tuple(data[key].shape) != shape:
+            raise BundleBodyError(f"{key!r} has shape {tuple(data[key].shape)}, expected {shape}", where=str(path))
+        if not np.isfinite(data[key]).all():
+            raise BundleBodyError(f"{key!r} has non-finite values", where=str(path))
+    as_t = lambda k: torch.from_numpy(np.asarray(data[k], dtype=np.float64))  # noqa: E731
+    return BodyParams(as_t("shape"), as_t("pose"), as_t("camera"))
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("demo-output"), "--out", help="Output folder."),
+    quiet: bool = typer.Option(False, "--quiet"),
+) -> None:
+    """Fit the default body model to a short real motion clip (CMU mocap, shipped) seen by a virtual camera
+    with detector-like noise; writes fits.npz, summary.json and demo.png."""
+    try:
+        from bundlebody.demo import run_demo
+
+        body = load_body(quiet)
+        lines = run_demo(body, out, prior=_default_prior(body, quiet))
+        if not quiet:
+            for line in lines:
+                typer.echo(line)
+    except BundleBodyError as error:
+        _fail(error)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,1 @@
+"""Package data for the demo: a short real CMU mocap clip (with its NOTICE)."""

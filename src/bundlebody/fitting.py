@@ -1,0 +1,157 @@
+"""From 2D keypoints of one person to a fitted clip: initialise, build the problem, solve, package a Fit.
+
+This is the one place that strings the core together; the CLI and the demo call it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from bundlebody.body.model import BodyModel
+from bundlebody.body.rig import rig_keypoints
+from bundlebody.camera import fit_weak_perspective
+from bundlebody.config import EnergyWeights, SolverConfig
+from bundlebody.errors import BundleBodyError
+from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.solve.lm import SolveReport, solve_lm
+from bundlebody.solve.problem import BodyParams, Problem, energy, make_problem
+from bundlebody.energy.terms import trajectory_length
+
+SOLVERS = ("lm", "lbfgs", "none")
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A fitted clip (image pixels, metres, camera frame).
+
+    Attributes:
+        params: the fitted unknowns (camera in image px).
+        init: the initialisation (camera in image px).
+        keypoints_3d: ``(T, 17, 3)`` fitted COCO-17 keypoints, camera-aligned frame, root-centred, m.
+        keypoints_3d_init: ``(T, 17, 3)`` the same for the initialisation.
+        keypoints_2d: ``(T, 17, 2)`` fitted projections, image px.
+        observed_2d: ``(T, 17, 3)`` the detections [x, y, conf] that were fitted, image px.
+        energy_terms: per-frame energy of each term ``{name: (T,)}`` (see TERM_NAMES).
+        energy_norm: E_norm of eq. 9 (total energy over the 3D trajectory length).
+        report: the solver's report.
+        solver, preset: names used.
+        weights, solver_config: the settings.
+        image_size: (width, height) px.
+    """
+
+    params: BodyParams
+    init: BodyParams
+    keypoints_3d: torch.Tensor
+    keypoints_3d_init: torch.Tensor
+    keypoints_2d: torch.Tensor
+    observed_2d: torch.Tensor
+    energy_terms: dict[str, torch.Tensor]
+    energy_norm: float
+    report: SolveReport
+    solver: str
+    preset: str
+    weights: EnergyWeights
+    solver_config: SolverConfig
+    image_size: tuple[float, float]
+    body_model: str
+
+    @property
+    def frames(self) -> int:
+        return int(self.keypoints_3d.shape[0])
+
+    @property
+    def energy_total(self) -> float:
+        return float(sum(v.sum() for v in self.energy_terms.values()))
+
+
+def rest_initialisation(body: BodyModel, keypoints: torch.Tensor) -> BodyParams:
+    """The documented neutral start: default shape, reference pose (upright, facing the camera, arms in
+    Anny's A-pose), and per frame the weak-perspective camera that best fits that pose to the detections.
+
+    Frames without detections take the nearest detected frame's camera (or a centred default).
+    ``keypoints (T, 17, 3)`` [x, y, conf] px.
+    """
+    T = keypoints.shape[0]
+    shape = torch.zeros(body.shape_dim, dtype=torch.float64)
+    pose = torch.zeros(T, len(body.optimised_bones), 3, dtype=torch.float64)
+    rig = body.keypoint_rig(shape, "coco17", shape_derivatives=False).to(torch.float64)
+    X = rig_keypoints(rig, pose)
+    conf = keypoints[..., 2].to(torch.float64)
+    camera = fit_weak_perspective(X, keypoints[..., :2].to(torch.float64).nan_to_num(0.0), conf, default_scale=1.0)
+    return BodyParams(shape, pose, _fill_missing_cameras(camera, conf.sum(-1) > 0))
+
+
+def _fill_missing_cameras(camera: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+    """Frames with no detection copy the nearest frame that has one (paper §4: nearest non-skipped frame)."""
+    if not bool(seen.any()):
+        raise BundleBodyError("no frame has any detected keypoint", where="keypoints")
+    idx = torch.nonzero(seen).squeeze(-1)
+    frames = torch.arange(camera.shape[0])
+    nearest = idx[(frames[:, None] - idx[None]).abs().argmin(1)]
+    return camera[nearest].clone()
+
+
+def fit_keypoints(
+    body: BodyModel,
+    keypoints: torch.Tensor,
+    image_size: tuple[float, float],
+    weights: EnergyWeights,
+    solver: str = "lm",
+    solver_config: SolverConfig = SolverConfig(),
+    init: BodyParams | None = None,
+    prior: GaussianMixture | None = None,
+    preset: str = "custom",
+    progress=None,
+) -> Fit:
+    """Fit one person's clip. ``keypoints (T, 17, 3)`` [x, y, conf] image px (conf 0 = missing)."""
+    if keypoints.ndim != 3 or keypoints.shape[1:] != (17, 3):
+        raise BundleBodyError(f"keypoints must be (T, 17, 3), got {tuple(keypoints.shape)}", where="keypoints")
+    if solver not in SOLVERS:
+        raise BundleBodyError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})", where="--solver")
+    keypoints = keypoints.to(torch.float64)
+    if init is None:
+        init = rest_initialisation(body, keypoints)
+    problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior)
+    if solver == "lm":
+        params, report = solve_lm(problem, config=solver_config, progress=progress)
+    elif solver == "lbfgs":
+        from bundlebody.solve.lbfgs import solve_lbfgs
+
+        params, report = solve_lbfgs(problem, config=solver_config)
+    else:
+        params, report = problem.init, SolveReport(solver="none", stop_reason="--solver none: initialisation kept")
+    return package_fit(problem, params, report, solver, preset, solver_config, body.name)
+
+
+def package_fit(
+    problem: Problem, params: BodyParams, report: SolveReport, solver: str, preset: str, config: SolverConfig, body_name: str
+) -> Fit:
+    """Evaluate everything a Fit reports at ``params`` (solver units) and convert back to image pixels."""
+    rig = problem.body.keypoint_rig(params.shape, "coco17", shape_derivatives=False).to(torch.float64)
+    breakdown = energy(problem, params, rig)
+    if report.solver == "none":
+        report.initial_energy = report.final_energy = float(breakdown.total)
+    to_px = 1.0 / problem.pixel_scale
+    length = float(trajectory_length(breakdown.keypoints_3d))
+    total = float(breakdown.total)
+    observed = torch.cat([problem.keypoints_2d * to_px, problem.confidences[..., None]], -1)
+    return Fit(
+        params=BodyParams(params.shape, params.pose, params.camera * to_px),
+        init=BodyParams(problem.init.shape, problem.init.pose, problem.init.camera * to_px),
+        keypoints_3d=breakdown.keypoints_3d,
+        keypoints_3d_init=problem.keypoints_3d_init,
+        keypoints_2d=breakdown.keypoints_2d * to_px,
+        observed_2d=observed,
+        energy_terms={k: v.detach() for k, v in breakdown.terms.items()},
+        energy_norm=total / length if length > 0 else float("inf"),
+        report=report,
+        solver=solver,
+        preset=preset,
+        weights=problem.weights,
+        solver_config=config,
+        image_size=problem.image_size,
+        body_model=body_name,
+    )
+
