@@ -99,15 +99,18 @@ def build_keypoint_rig(
         parents, heads, weights, offsets = fold_to_optimised(rig_inputs(shape), optimised)
         return KeypointRig(parents, heads, weights, offsets, model_to_camera.to(heads.dtype), None, None, names)
 
-    def folded(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        _, heads, _, offsets = fold_to_optimised(rig_inputs(s), optimised)
-        return heads, offsets
+    if not shape_derivatives:
+        with torch.no_grad():
+            parents, heads, weights, offsets = fold_to_optimised(rig_inputs(shape), optimised)
+        d_heads = d_offsets = None
+    else:
 
-    with torch.no_grad():
-        parents, heads, weights, offsets = fold_to_optimised(rig_inputs(shape), optimised)
-    d_heads = d_offsets = None
-    if shape_derivatives:
-        d_heads, d_offsets = torch.func.jacfwd(folded)(shape)
+        def folded(s: torch.Tensor):
+            parents, heads, weights, offsets = fold_to_optimised(rig_inputs(s), optimised)
+            return (heads, offsets), (parents, heads, weights, offsets)
+
+        # One forward-mode pass gives the values (as aux) and the Jacobians by the shape.
+        (d_heads, d_offsets), (parents, heads, weights, offsets) = torch.func.jacfwd(folded, has_aux=True)(shape)
     return KeypointRig(
         parents=parents,
         heads=heads.detach(),

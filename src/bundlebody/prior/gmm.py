@@ -67,9 +67,11 @@ class GaussianMixture:
         gamma = torch.softmax(logc, dim=-1)  # responsibilities (N, G)
         L = self.precision_cholesky.to(x.dtype)
         precision = L @ L.transpose(-1, -2)  # (G, D, D)
-        diff = x[:, None, :] - self.means.to(x.dtype)[None]
-        grad = torch.einsum("ng,gde,nge->nd", gamma, precision, diff)
-        curvature = torch.einsum("ng,gde->nde", gamma, precision)
+        diff = x[:, None, :] - self.means.to(x.dtype)[None]  # (N, G, D)
+        weighted = torch.bmm(diff.transpose(0, 1), precision)  # (G, N, D): Sigma_g^-1 (x - mu_g), precision symmetric
+        grad = (gamma.T[..., None] * weighted).sum(0)
+        G, D = precision.shape[0], self.dim
+        curvature = (gamma @ precision.reshape(G, D * D)).reshape(-1, D, D)
         return nll, grad, curvature
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

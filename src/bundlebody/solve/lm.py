@@ -78,30 +78,36 @@ class _Accumulator:
     def unary(self, J: torch.Tensor, Jb: torch.Tensor | None, d: torch.Tensor, w: torch.Tensor) -> None:
         """Residuals of one frame each: ``J (T, m, n)``, ``Jb (T, m, S)``, derivative ``d = rho'(r) (T, m)``,
         curvature weights ``w (T, m)`` (energy weights already folded into d and w)."""
+        Jt = J.transpose(1, 2)
         Jw = J * w[..., None]
-        self.D += J.transpose(1, 2) @ Jw
-        self.gz += torch.einsum("tmn,tm->tn", J, d)
+        self.D.baddbmm_(Jt, Jw)
+        self.gz.add_(torch.bmm(Jt, d[..., None]).squeeze(-1))
         if Jb is not None:
-            self.C += Jw.transpose(1, 2) @ Jb
-            self.E += torch.einsum("tms,tm,tmr->sr", Jb, w, Jb)
-            self.gb += torch.einsum("tms,tm->s", Jb, d)
+            self.C.baddbmm_(Jw.transpose(1, 2), Jb)
+            self._shape_terms(Jb, d, w)
 
     def pair(self, J: torch.Tensor, Jb: torch.Tensor | None, d: torch.Tensor, w: torch.Tensor) -> None:
         """Residuals ``f(z_t) - f(z_t-1)`` for t = 1..T-1: per-frame ``J (T, m, n)``, ``Jb (T, m, S)`` of f;
         ``d, w (T-1, m)`` for the pairs."""
         A, P = J[1:], J[:-1]  # d r / d z_t and -d r / d z_t-1
+        At, Pt = A.transpose(1, 2), P.transpose(1, 2)
         Aw, Pw = A * w[..., None], P * w[..., None]
-        self.D[1:] += A.transpose(1, 2) @ Aw
-        self.D[:-1] += P.transpose(1, 2) @ Pw
-        self.L -= A.transpose(1, 2) @ Pw
-        self.gz[1:] += torch.einsum("tmn,tm->tn", A, d)
-        self.gz[:-1] -= torch.einsum("tmn,tm->tn", P, d)
+        self.D[1:].baddbmm_(At, Aw)
+        self.D[:-1].baddbmm_(Pt, Pw)
+        self.L.baddbmm_(At, Pw, alpha=-1.0)
+        self.gz[1:].add_(torch.bmm(At, d[..., None]).squeeze(-1))
+        self.gz[:-1].sub_(torch.bmm(Pt, d[..., None]).squeeze(-1))
         if Jb is not None:
             Bd = Jb[1:] - Jb[:-1]  # (T-1, m, S)
-            self.C[1:] += Aw.transpose(1, 2) @ Bd
-            self.C[:-1] -= Pw.transpose(1, 2) @ Bd
-            self.E += torch.einsum("tms,tm,tmr->sr", Bd, w, Bd)
-            self.gb += torch.einsum("tms,tm->s", Bd, d)
+            self.C[1:].baddbmm_(Aw.transpose(1, 2), Bd)
+            self.C[:-1].baddbmm_(Pw.transpose(1, 2), Bd, alpha=-1.0)
+            self._shape_terms(Bd, d, w)
+
+    def _shape_terms(self, Jb: torch.Tensor, d: torch.Tensor, w: torch.Tensor) -> None:
+        S = Jb.shape[-1]
+        flat = Jb.reshape(-1, S)
+        self.E.addmm_((flat * w.reshape(-1, 1)).T, flat)
+        self.gb.addmv_(flat.T, d.reshape(-1))
 
     def system(self) -> ArrowSystem:
         return ArrowSystem(self.D, self.L, self.C, self.E, self.gz, self.gb)

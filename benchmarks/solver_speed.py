@@ -1,0 +1,146 @@
+"""Structured LM vs the paper's L-BFGS on clips built from real motion, side by side in one process.
+
+Each clip: a real mocap sequence from ../shared/data/mocap retargeted onto the default body model,
+seen by a drifting weak-perspective camera (450 px frame), 3 px detection noise and 10% dropped
+keypoints, initialised from a noisy per-frame estimate (0.08 rad per bone, 0.3 shape, 3% scale, 4 px).
+Energy: the ``h36m`` preset with the shipped CMU pose prior. Both solvers run to convergence (relative
+energy change < 1e-9, or gradient max-norm < 1e-8). One thread.
+
+Prints per T: ms/frame of LM and L-BFGS, their ratio, final energies, iterations, peak RSS during
+each solve, and LM's per-iteration cost split (Jacobian / assembly / solve / trial evaluation).
+
+    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch  # noqa: E402
+
+from bundlebody.body.anny import AnnyBody  # noqa: E402
+from bundlebody.config import PRESETS, SolverConfig  # noqa: E402
+from bundlebody.eval.synthetic import make_clip  # noqa: E402
+from bundlebody.motion.npz import read_npz  # noqa: E402
+from bundlebody.motion.retarget import retarget  # noqa: E402
+from bundlebody.prior.files import load_pose_prior  # noqa: E402
+from bundlebody.solve.lbfgs import solve_lbfgs  # noqa: E402
+from bundlebody.solve.lm import solve_lm  # noqa: E402
+from bundlebody.solve.problem import make_problem  # noqa: E402
+
+MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "npz"
+# (file, fps): long enough for the clip length at that frame rate.
+SEQUENCES = {
+    100: ("cmu_usc_csci520/07_05.npz", 30.0),
+    250: ("cmu_bvh11/131_02.npz", 30.0),
+    1000: ("cmu_convseq2seq/train_directing_traffic_4.npz", 40.0),
+}
+
+
+class PeakRss:
+    """Samples this process's resident memory every 5 ms while active (bytes)."""
+
+    def __init__(self) -> None:
+        self.peak = 0
+        self._stop = threading.Event()
+
+    def _rss(self) -> int:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.005):
+            self.peak = max(self.peak, self._rss())
+
+    def __enter__(self) -> "PeakRss":
+        self.peak = self._rss()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def build_problem(body, prior, T: int, seed: int = 0):
+    file, fps = SEQUENCES.get(T, SEQUENCES[1000])
+    motion = read_npz(MOCAP / file)
+    target = retarget(body, motion, fps=fps, max_frames=T)
+    if target.num_frames < T:
+        raise SystemExit(f"{file} at {fps} fps has only {target.num_frames} frames, need {T}")
+    clip = make_clip(body, torch.as_tensor(target.pose, dtype=torch.float64), seed=seed, shape=torch.as_tensor(target.shape))
+    problem = make_problem(body, clip.keypoints_2d, clip.confidences, clip.init, PRESETS["h36m"], clip.image_size, prior=prior)
+    return problem, file, fps
+
+
+def run(solver, problem, config):
+    with PeakRss() as memory:
+        t0 = time.perf_counter()
+        _, report = solver(problem, config=config)
+        seconds = time.perf_counter() - t0
+    return report, seconds, memory.peak
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, nargs="+", default=[100, 250, 1000])
+    parser.add_argument("--lbfgs-max-frames", type=int, default=250, help="run the L-BFGS reference up to this T")
+    parser.add_argument("--json", type=str, default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    body = AnnyBody()
+    prior = load_pose_prior("cmu")
+    config = SolverConfig(max_iterations=200)
+    lbfgs_config = SolverConfig(max_iterations=20000)
+    results = []
+    for T in args.frames:
+        problem, file, fps = build_problem(body, prior, T)
+        load = os.getloadavg()[0]
+        lm_report, lm_s, lm_mem = run(solve_lm, problem, config)
+        row = {
+            "T": T, "sequence": file, "fps": fps, "load_average": load,
+            "lm_ms_per_frame": 1000 * lm_s / T, "lm_energy": lm_report.final_energy,
+            "lm_iterations": len(lm_report.iterations), "lm_accepted": lm_report.accepted,
+            "lm_rejected": lm_report.rejected, "lm_stop": lm_report.stop_reason,
+            "lm_peak_rss_mb": lm_mem / 2**20, "initial_energy": lm_report.initial_energy,
+            "lm_breakdown_ms_per_frame": {k: 1000 * v / T for k, v in lm_report.timing_breakdown().items()},
+        }  # fmt: skip
+        if T <= args.lbfgs_max_frames:
+            lb_report, lb_s, lb_mem = run(solve_lbfgs, problem, lbfgs_config)
+            row.update({
+                "lbfgs_ms_per_frame": 1000 * lb_s / T, "lbfgs_energy": lb_report.final_energy,
+                "lbfgs_iterations": len(lb_report.iterations), "lbfgs_evaluations": lb_report.evaluations,
+                "lbfgs_stop": lb_report.stop_reason, "lbfgs_peak_rss_mb": lb_mem / 2**20,
+                "speedup": lb_s / lm_s, "lm_energy_le_lbfgs": lm_report.final_energy <= lb_report.final_energy * (1 + 1e-9),
+            })  # fmt: skip
+        results.append(row)
+        print(json.dumps(row), flush=True)
+    print()
+    print(f"{'T':>5} {'LM ms/f':>9} {'L-BFGS ms/f':>12} {'ratio':>7} {'E LM':>14} {'E L-BFGS':>14} {'it LM':>6} {'it LB':>6} {'RSS MB':>7} {'load':>5}")
+    for r in results:
+        lb = r.get("lbfgs_ms_per_frame")
+        print(
+            f"{r['T']:5d} {r['lm_ms_per_frame']:9.2f} {lb if lb is not None else float('nan'):12.1f} "
+            f"{r.get('speedup', float('nan')):7.1f} {r['lm_energy']:14.6f} {r.get('lbfgs_energy', float('nan')):14.6f} "
+            f"{r['lm_iterations']:6d} {r.get('lbfgs_iterations', 0):6d} {r['lm_peak_rss_mb']:7.0f} {r['load_average']:5.2f}"
+        )
+    for r in results:
+        b = r["lm_breakdown_ms_per_frame"]
+        print(f"T={r['T']}: LM per-frame cost split (ms/frame): " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in b.items()))
+    by_T = {r["T"]: r for r in results}
+    if 250 in by_T and 1000 in by_T:
+        print(f"LM ms/frame at T=1000 / T=250: {by_T[1000]['lm_ms_per_frame'] / by_T[250]['lm_ms_per_frame']:.2f} (target <= 1.5)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
