@@ -64,6 +64,18 @@ class EnergyWeights:
     use_temporal: bool = True
     reference_image_size: float = 450.0
 
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "reprojection":
+                if value not in ("huber", "hinge"):
+                    raise BundleBodyError(f"reprojection must be 'huber' or 'hinge', got {value!r}", where="reprojection")
+            elif f.name.startswith("use_") or f.name == "penalise_camera_scale":
+                if not isinstance(value, bool):
+                    raise BundleBodyError(f"must be true or false, got {value!r}", where=f.name)
+            elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0):
+                raise BundleBodyError(f"must be a non-negative number, got {value!r}", where=f.name)
+
     def with_terms(self, letters: str) -> "EnergyWeights":
         """The same weights with only the named terms on: any of ``R``, ``P``, ``T`` (comma-separated or not)."""
         chosen = {c for c in letters.replace(",", "").replace("+", "").upper() if not c.isspace()}

@@ -111,6 +111,8 @@ class GaussianMixture:
         for key in ("log_weights", "means", "precision_cholesky"):
             if key not in data:
                 raise BundleBodyError(f"missing key {key!r}", where=str(path))
+        if data["means"].ndim != 2:
+            raise BundleBodyError(f"means must be (G, D), got shape {data['means'].shape}", where=str(path))
         G, D = data["means"].shape
         if data["log_weights"].shape != (G,) or data["precision_cholesky"].shape != (G, D, D):
             raise BundleBodyError("inconsistent shapes of log_weights / means / precision_cholesky", where=str(path))

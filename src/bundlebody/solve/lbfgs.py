@@ -51,7 +51,7 @@ def solve_lbfgs(
         rig = problem.body.keypoint_rig(params.shape, "coco17", differentiable=True)
         e = energy(problem, params, rig).total
         (g,) = torch.autograd.grad(e, v)
-        return float(e), g.numpy().copy()
+        return float(e.detach()), g.numpy().copy()
 
 
     def record(intermediate_result: scipy.optimize.OptimizeResult) -> None:

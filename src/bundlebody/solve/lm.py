@@ -162,7 +162,7 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
         d, c = _robust_parts(rho["3d"], r, curvature)
         scale = torch.full((T, 1), w.lambda_I, dtype=X.dtype)
         if w.tau_I is not None:
-            scale = scale * (current.terms["E_I"] < w.tau_I).to(X.dtype)[:, None]
+            scale = scale * (current.initialisation_untruncated < w.tau_I).to(X.dtype)[:, None]
         acc.unary(JX, JXb, scale * d, scale * c)
         rb = params.shape - problem.init.shape
         db, cb = _robust_parts(rho["shape"], rb, curvature)

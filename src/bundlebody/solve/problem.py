@@ -154,13 +154,15 @@ class EnergyBreakdown:
         terms: per-frame energy of each term (zero where a term is switched off).
         keypoints_3d: ``(T, K, 3)`` m, camera frame.
         keypoints_2d: ``(T, K, 2)`` reference px.
-        reprojection_untruncated: ``(T,)`` E_R before the robust truncation at tau_R.
+        reprojection_untruncated: ``(T,)`` the unweighted reprojection error before the truncation at tau_R.
+        initialisation_untruncated: ``(T,)`` the unweighted initialisation error before the truncation at tau_I.
     """
 
     terms: dict[str, torch.Tensor]
     keypoints_3d: torch.Tensor
     keypoints_2d: torch.Tensor
     reprojection_untruncated: torch.Tensor
+    initialisation_untruncated: torch.Tensor
 
     @property
     def per_frame(self) -> torch.Tensor:
@@ -184,14 +186,15 @@ def energy(problem: Problem, params: BodyParams, rig: KeypointRig) -> EnergyBrea
     out: dict[str, torch.Tensor] = {name: zero for name in TERM_NAMES}
     e_r = zero
     if w.use_reprojection:
-        e_r = terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, w.lambda_R, rho["2d"])
-        out["E_R"] = e_r if w.tau_R is None else e_r.clamp_max(w.tau_R)
+        # Robust variant (paper §4): the frame's *unweighted* error is truncated at tau_R (pixels), then weighted.
+        e_r = terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, 1.0, rho["2d"])
+        out["E_R"] = w.lambda_R * (e_r if w.tau_R is None else e_r.clamp_max(w.tau_R))
     if w.use_prior:
         e_i = terms.initialisation_energy(
             X, problem.keypoints_3d_init, params.shape, problem.init.shape,
-            w.lambda_I, w.lambda_beta, rho["3d"], rho["shape"],
+            1.0, w.lambda_beta, rho["3d"], rho["shape"],
         )  # fmt: skip
-        out["E_I"] = e_i if w.tau_I is None else e_i.clamp_max(w.tau_I)
+        out["E_I"] = w.lambda_I * (e_i if w.tau_I is None else e_i.clamp_max(w.tau_I))
         if problem.prior is not None:
             out["E_J"] = terms.joint_angle_energy(params.pose[:, 1:].reshape(problem.frames, -1), problem.prior, w.lambda_J)
     if w.use_temporal and problem.frames > 1:
@@ -203,4 +206,4 @@ def energy(problem: Problem, params: BodyParams, rig: KeypointRig) -> EnergyBrea
         out["E_Tcam"] = terms.temporal_camera_energy(
             params.camera / problem.camera_unit, w.lambda_3, rho["camera"], w.penalise_camera_scale, cap
         )
-    return EnergyBreakdown(terms=out, keypoints_3d=X, keypoints_2d=x, reprojection_untruncated=e_r)
+    return EnergyBreakdown(terms=out, keypoints_3d=X, keypoints_2d=x, reprojection_untruncated=e_r, initialisation_untruncated=e_i if w.use_prior else zero)

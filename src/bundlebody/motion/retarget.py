@@ -1,0 +1,424 @@
+"""Retarget mocap joints onto a body model: per-frame inverse kinematics with one shared shape.
+
+The motion's Z-up world ``std17`` joints are taken to the camera frame the model uses at zero root
+rotation (``X_cam = C X_world``, ``C = ANNY_TO_CAMERA``: Anny is Z up and facing -Y like the corpus, so
+the same matrix applies), resampled to ``fps``, and fitted by Levenberg-Marquardt on
+
+    sum_t sum_k w_tk ||x_k(theta_t, t_t, beta) - X_tk||^2
+        + pose_reg * sum_t sum_{b >= 1} ||theta_tb||^2 + shape_reg * ||beta||^2
+
+over every frame's pose and translation (``n = 3B + 3`` unknowns) and one shape ``beta`` for the whole
+sequence. ``x_k`` are the model's std17 keypoints from the fast rig (``rig_jacobians``: analytic
+Jacobians). Missing joints (NaN) and glitch frames get weight 0. The small pose regulariser keeps
+unobservable rotations (a forearm's twist, the head bone, which moves no std17 joint) near zero. The
+normal equations are an ``ArrowSystem`` with zero ``lower`` blocks (frames are independent given the
+shape), solved by ``solve_arrow`` (per-frame blocks + a Schur complement on the shape).
+
+The root orientation of every frame starts from a closed-form body frame (hips/shoulders across, pelvis
+to neck up), so any yaw works; the translation starts at the pelvis (the root bone's head is the std17
+pelvis).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bundlebody.body.anny import ANNY_TO_CAMERA
+from bundlebody.body.model import LIMB12_STD17, STD17_NAMES
+from bundlebody.body.rig import rig_jacobians, rig_keypoints, subtree_matrix
+from bundlebody.body.rotations import rotmat_to_rotvec
+from bundlebody.errors import BundleBodyError
+from bundlebody.motion.types import Motion
+from bundlebody.solve.blocks import ArrowSystem, damped, solve_arrow
+
+log = logging.getLogger(__name__)
+
+TOE_STD17: tuple[int, ...] = (4, 8)
+"""std17 indices of the toes (Anny's feet are not optimised, so these fit worst)."""
+
+CORE15_STD17: tuple[int, ...] = tuple(sorted(set(LIMB12_STD17) | {0, 9, 10}))
+"""The 12 limb joints plus pelvis, neck base and head: the joints the retargeting target is set on."""
+
+_ACROSS = ((1, 5), (11, 14))  # (left, right) pairs: hips, shoulders
+_SHOULDERS = (11, 14)
+
+# Joint-definition offsets: mocap skeletons put the pelvis, hip centres, neck base, skull base and
+# shoulders at slightly different places than Anny's bone heads (the CMU pelvis is several cm above
+# Anny's root head, for example). Each group below is one constant 3-vector per sequence (model axes,
+# metres), added to its keypoints in the frame of the keypoint's *parent* bone, so it moves with the
+# body. Left/right pairs share one vector mirrored in x (model +X = the subject's left).
+# (std17 index, optimised bone index of the frame, mirror) per group.
+_OFFSET_GROUPS: tuple[tuple[tuple[int, int, bool], ...], ...] = (
+    ((0, 0, False),),  # pelvis, root frame
+    ((1, 0, False), (5, 0, True)),  # hips, root frame
+    ((9, 7, False),),  # neck base, upper spine frame
+    ((10, 8, False),),  # head (skull base), neck frame
+    ((11, 10, False), (14, 13, True)),  # shoulders, clavicle frames
+)
+OFFSET_DIM = 3 * len(_OFFSET_GROUPS)
+
+
+@dataclass(frozen=True)
+class Retargeted:
+    """One motion retargeted onto a body model (camera frame at zero root rotation, see module docstring).
+
+    Attributes:
+        pose: ``(F, B, 3)`` axis-angle of the model's optimised bones (root rotation in camera axes).
+        shape: ``(S,)`` unconstrained shape, one for the sequence.
+        translation: ``(F, 3)`` camera-frame root head, metres.
+        joint_offsets: ``(OFFSET_DIM,)`` the fitted joint-definition offsets (metres, model axes).
+        residual_mm: ``(F, 17)`` distance of each model std17 joint to its target, mm (NaN where the
+            target is missing).
+        valid: ``(F,)`` bool: not a glitch frame, and every std17 joint except the toes is finite.
+        fps: frames per second of the retargeted frames.
+        source: the motion's source.
+        name: the motion's name.
+    """
+
+    pose: np.ndarray
+    shape: np.ndarray
+    translation: np.ndarray
+    joint_offsets: np.ndarray
+    residual_mm: np.ndarray
+    valid: np.ndarray
+    fps: float
+    source: str = ""
+    name: str = ""
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.pose.shape[0])
+
+    def median_residual_mm(self, joints: tuple[int, ...] = CORE15_STD17) -> float:
+        """Median residual (mm) over valid frames and the given std17 joints (NaN if none)."""
+        r = self.residual_mm[self.valid][:, list(joints)]
+        r = r[np.isfinite(r)]
+        return float(np.median(r)) if r.size else math.nan
+
+    def per_joint_median_mm(self) -> dict[str, float]:
+        """``{std17 name: median residual mm}`` over valid frames."""
+        r = self.residual_mm[self.valid]
+        out = {}
+        for k, name in enumerate(STD17_NAMES):
+            col = r[:, k][np.isfinite(r[:, k])]
+            out[name] = float(np.median(col)) if col.size else math.nan
+        return out
+
+    def save(self, path) -> None:
+        from bundlebody.io.atomic import atomic_save_npz
+
+        atomic_save_npz(
+            path,
+            pose=self.pose,
+            shape=self.shape,
+            translation=self.translation,
+            joint_offsets=self.joint_offsets,
+            residual_mm=self.residual_mm,
+            valid=self.valid,
+            fps=np.array(self.fps),
+            source=np.array(self.source),
+            name=np.array(self.name),
+        )
+
+    @staticmethod
+    def load(path) -> "Retargeted":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return Retargeted(
+                    pose=z["pose"],
+                    shape=z["shape"],
+                    translation=z["translation"],
+                    joint_offsets=z["joint_offsets"],
+                    residual_mm=z["residual_mm"],
+                    valid=z["valid"].astype(bool),
+                    fps=float(z["fps"]),
+                    source=str(z["source"]),
+                    name=str(z["name"]),
+                )
+        except Exception as error:
+            raise BundleBodyError(f"not a readable retargeted npz ({error})", where=str(path)) from None
+
+
+def _frame_from_points(points: np.ndarray) -> np.ndarray:
+    """``(F, 17, 3)`` camera-frame std17 -> ``(F, 3, 3)`` body frames, columns (across = subject's left, up, forward).
+
+    NaN where the frame's hips/shoulders/neck are missing.
+    """
+    across = np.zeros(points.shape[:1] + (3,))
+    for left, right in _ACROSS:
+        d = points[:, left] - points[:, right]
+        across += np.nan_to_num(d / np.linalg.norm(d, axis=-1, keepdims=True), nan=0.0)
+    top = points[:, 9]
+    top = np.where(np.isfinite(top), top, points[:, list(_SHOULDERS)].mean(1))
+    up = top - points[:, 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        across = across / np.linalg.norm(across, axis=-1, keepdims=True)
+    up = up - (up * across).sum(-1, keepdims=True) * across
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = up / np.linalg.norm(up, axis=-1, keepdims=True)
+    fwd = np.cross(across, up)
+    frame = np.stack([across, up, fwd], axis=-1)
+    bad = ~np.isfinite(frame).all(axis=(1, 2))
+    frame[bad] = np.nan
+    return frame
+
+
+def _initial_root(rest: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Closed-form root rotation vectors ``(F, 3)`` taking the rest body frame onto each target frame."""
+    F_rest = _frame_from_points(rest[None])[0]
+    F_t = _frame_from_points(target)
+    R = F_t @ F_rest.T[None]
+    ok = np.isfinite(R).all(axis=(1, 2))
+    if ok.any():  # frames without a frame copy the nearest one that has one
+        idx = np.flatnonzero(ok)
+        nearest = idx[np.clip(np.searchsorted(idx, np.arange(len(R))), 0, len(idx) - 1)]
+        R = R[nearest]
+    else:
+        R = np.broadcast_to(np.eye(3), R.shape).copy()
+    # Re-orthonormalise (the frames are orthonormal already; guards rounding).
+    u, _, vt = np.linalg.svd(R)
+    R = u @ vt
+    return rotmat_to_rotvec(torch.from_numpy(R)).numpy()
+
+
+def _with_offsets(rig, offsets: torch.Tensor, derivatives: bool):
+    """The std17 rig with the joint-definition ``offsets (OFFSET_DIM,)`` added; with ``derivatives``
+    its shape derivatives are extended by ``OFFSET_DIM`` columns (d keypoint / d offset)."""
+    from dataclasses import replace
+
+    r = rig.offsets.clone()
+    K, B = r.shape[:2]
+    mirror = torch.tensor([-1.0, 1.0, 1.0], dtype=r.dtype)
+    d_off = torch.zeros(K, B, 3, OFFSET_DIM, dtype=r.dtype)
+    for g, members in enumerate(_OFFSET_GROUPS):
+        o = offsets[3 * g : 3 * g + 3]
+        for k, bone, mirrored in members:
+            sign = mirror if mirrored else torch.ones(3, dtype=r.dtype)
+            r[k, bone] += sign * o
+            d_off[k, bone, :, 3 * g : 3 * g + 3] = torch.diag(sign)
+    if not derivatives:
+        return replace(rig, offsets=r, d_heads=None, d_offsets=None)
+    d_heads = torch.cat([rig.d_heads, torch.zeros(B, 3, OFFSET_DIM, dtype=r.dtype)], -1)
+    d_offsets = torch.cat([rig.d_offsets, d_off], -1)
+    return replace(rig, offsets=r, d_heads=d_heads, d_offsets=d_offsets)
+
+
+def camera_targets(motion: Motion, fps: float | None = 30.0, max_frames: int | None = None):
+    """The motion's std17 in the camera frame at zero root rotation, resampled.
+
+    Returns ``(targets (F, 17, 3), glitch (F,), fps)``.
+    """
+    if motion.std17 is None:
+        raise BundleBodyError("the motion has no std17 joints to retarget", where=motion.name or None)
+    m = motion if fps is None else motion.resample(fps)
+    if max_frames is not None and m.num_frames > max_frames:
+        m = m.frames(0, int(max_frames))
+    C = ANNY_TO_CAMERA.numpy()
+    X = np.asarray(m.std17, dtype=np.float64) @ C.T
+    return X, np.asarray(m.glitch_mask, dtype=bool), float(m.fps)
+
+
+def retarget(
+    body,
+    motion: Motion,
+    fps: float | None = 30.0,
+    iterations: int = 30,
+    *,
+    max_frames: int | None = None,
+    pose_reg: float = 1e-4,
+    shape_reg: float = 1e-4,
+    offset_reg: float = 0.05,
+    toe_weight: float = 0.5,
+    shape: torch.Tensor | np.ndarray | None = None,
+    fit_shape: bool = True,
+    fit_offsets: bool = True,
+    tolerance: float = 1e-7,
+) -> Retargeted:
+    """Fit ``body``'s std17 rig to ``motion``'s std17 joints (see the module docstring).
+
+    Args:
+        body: a BodyModel (Anny: ``AnnyBody``); its ``keypoint_rig(shape, "std17")`` is used.
+        motion: a Motion with ``std17`` (Z-up world, metres).
+        fps: resample to this rate first (None: keep the motion's rate).
+        iterations: Levenberg-Marquardt iterations (at most).
+        max_frames: keep only the first ``max_frames`` frames after resampling.
+        pose_reg: Tikhonov weight (m^2 per rad^2) on every non-root bone's rotation vector.
+        shape_reg: Tikhonov weight on the unconstrained shape, per frame.
+        offset_reg: Tikhonov weight (per frame) on the joint-definition offsets (m^-2 scale: a 5 cm
+            offset costs about as much as a 1 cm residual on one joint of every frame).
+        toe_weight: weight of the toe joints (Anny's feet are frozen at their reference orientation).
+        shape: initial (or, with ``fit_shape=False``, fixed) unconstrained shape; zero by default.
+        fit_shape: optimise the shared shape.
+        fit_offsets: also fit the constant joint-definition offsets (``_OFFSET_GROUPS``), which absorb
+            the differences between the mocap skeleton's joint centres and Anny's bone heads.
+        tolerance: stop when an accepted step lowers the cost by less than this fraction.
+    """
+    X_np, glitch, out_fps = camera_targets(motion, fps, max_frames)
+    return retarget_targets(
+        body,
+        X_np,
+        glitch,
+        out_fps,
+        iterations=iterations,
+        pose_reg=pose_reg,
+        shape_reg=shape_reg,
+        offset_reg=offset_reg,
+        toe_weight=toe_weight,
+        shape=shape,
+        fit_shape=fit_shape,
+        fit_offsets=fit_offsets,
+        tolerance=tolerance,
+        source=motion.source,
+        name=motion.name,
+    )
+
+
+def retarget_targets(
+    body,
+    targets: np.ndarray,
+    glitch: np.ndarray | None,
+    fps: float,
+    *,
+    iterations: int = 30,
+    pose_reg: float = 1e-4,
+    shape_reg: float = 1e-4,
+    offset_reg: float = 0.05,
+    toe_weight: float = 0.5,
+    shape: torch.Tensor | np.ndarray | None = None,
+    fit_shape: bool = True,
+    fit_offsets: bool = True,
+    tolerance: float = 1e-7,
+    source: str = "",
+    name: str = "",
+) -> Retargeted:
+    """``retarget`` on camera-frame std17 targets ``(F, 17, 3)`` (NaN = missing) directly."""
+    dtype = torch.float64
+    X_np = np.asarray(targets, dtype=np.float64)
+    F = X_np.shape[0]
+    if X_np.shape != (F, len(STD17_NAMES), 3) or F < 1:
+        raise BundleBodyError(f"targets must be (F, 17, 3), got {X_np.shape}", where=name or None)
+    glitch = np.zeros(F, dtype=bool) if glitch is None else np.asarray(glitch, dtype=bool)
+    finite = np.isfinite(X_np).all(-1)  # (F, 17)
+    core = [k for k in range(len(STD17_NAMES)) if k not in TOE_STD17]
+    valid = ~glitch & finite[:, core].all(-1)
+    joint_w = np.ones(len(STD17_NAMES))
+    joint_w[list(TOE_STD17)] = toe_weight
+    W_np = np.where(finite & valid[:, None], joint_w[None], 0.0)
+    X = torch.from_numpy(np.nan_to_num(X_np, nan=0.0))
+    w = torch.from_numpy(W_np).repeat_interleave(3, dim=1)  # (F, 51) per residual row
+
+    B = len(body.optimised_bones)
+    S = body.shape_dim
+    P = S + (OFFSET_DIM if fit_offsets else 0)  # the shared unknowns: shape, then joint offsets
+    n = 3 * B + 3
+    shared = torch.zeros(P, dtype=dtype)
+    if shape is not None:
+        shared[:S] = torch.as_tensor(shape, dtype=dtype)
+    free = torch.zeros(P, dtype=torch.bool)
+    free[:S] = fit_shape
+    free[S:] = True
+    shared_reg = torch.full((P,), shape_reg * F, dtype=dtype)
+    shared_reg[S:] = offset_reg * F
+
+    def rig_at(x: torch.Tensor, derivatives: bool):
+        rig = body.keypoint_rig(x[:S], "std17", shape_derivatives=derivatives).to(dtype)
+        if fit_offsets:
+            rig = _with_offsets(rig, x[S:], derivatives)
+        return rig
+
+    # Initial guess: root from the body frame, translation at the pelvis, every other bone at zero.
+    rig0 = rig_at(shared, False)
+    rest = rig_keypoints(rig0, torch.zeros(1, B, 3, dtype=dtype))[0].numpy()
+    pose = torch.zeros(F, B, 3, dtype=dtype)
+    pose[:, 0] = torch.from_numpy(_initial_root(rest, np.where(valid[:, None, None], X_np, np.nan)))
+    pelvis = np.where(finite[:, 0:1], X_np[:, 0], np.nan)
+    if np.isfinite(pelvis).any():
+        idx = np.flatnonzero(np.isfinite(pelvis).all(-1))
+        nearest = idx[np.clip(np.searchsorted(idx, np.arange(F)), 0, len(idx) - 1)]
+        pelvis = pelvis[nearest]
+    else:
+        pelvis = np.zeros((F, 3))
+    trans = torch.from_numpy(pelvis.copy())
+
+    reg = torch.full((n,), pose_reg, dtype=dtype)
+    reg[:3] = 1e-9  # root rotation and translation: only enough to keep empty frames definite
+    reg[3 * B :] = 1e-9
+    subtree = subtree_matrix(rig0.parents)
+    solve_shared = bool(free.any())
+
+    def unknowns(p: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return torch.cat([p.reshape(F, -1), t], 1)
+
+    def cost_of(p: torch.Tensor, t: torch.Tensor, x: torch.Tensor) -> float:
+        r = (rig_keypoints(rig_at(x, False), p, t) - X).reshape(F, -1)
+        z = unknowns(p, t)
+        return float((w * r * r).sum() + (reg * z * z).sum() + (shared_reg * x * x).sum())
+
+    damping = 1e-3
+    cost = cost_of(pose, trans, shared)
+    it = 0
+    for it in range(iterations):
+        rig = rig_at(shared, solve_shared)
+        jac = rig_jacobians(rig, pose, trans, subtree=subtree)
+        r = (jac.keypoints - X).reshape(F, -1)  # (F, 51)
+        Jp = jac.d_pose.reshape(F, -1, 3 * B)
+        Jt = jac.d_translation.reshape(1, -1, 3).expand(F, -1, 3)
+        Jf = torch.cat([Jp, Jt], -1)  # (F, 51, n)
+        wJ = w[..., None] * Jf
+        z = unknowns(pose, trans)
+        D = Jf.transpose(1, 2) @ wJ + torch.diag(reg)
+        g = torch.einsum("fri,fr->fi", wJ, r) + reg * z
+        if solve_shared:
+            Js = jac.d_shape.reshape(F, -1, P) * free.to(dtype)  # fixed shape: zero columns
+            Cs = wJ.transpose(1, 2) @ Js
+            E = torch.einsum("fri,frj->ij", w[..., None] * Js, Js) + torch.diag(shared_reg)
+            gs = torch.einsum("frs,fr->s", w[..., None] * Js, r) + shared_reg * shared * free.to(dtype)
+        else:
+            Cs = torch.zeros(F, n, 0, dtype=dtype)
+            E = torch.zeros(0, 0, dtype=dtype)
+            gs = torch.zeros(0, dtype=dtype)
+        system = ArrowSystem(D, torch.zeros(max(F - 1, 0), n, n, dtype=dtype), Cs, E, g, gs)
+        improved = False
+        decrease = 0.0
+        for _ in range(8):
+            try:
+                dz, db = solve_arrow(damped(system, damping, 1e-9))
+            except torch.linalg.LinAlgError:
+                damping *= 10.0
+                continue
+            new_pose = pose + dz[:, : 3 * B].reshape(F, B, 3)
+            new_trans = trans + dz[:, 3 * B :]
+            new_shared = shared + db if solve_shared else shared
+            new_cost = cost_of(new_pose, new_trans, new_shared)
+            if new_cost < cost:
+                improved = True
+                decrease = (cost - new_cost) / max(cost, 1e-30)
+                pose, trans, shared, cost = new_pose, new_trans, new_shared, new_cost
+                damping = max(damping / 3.0, 1e-9)
+                break
+            damping *= 4.0
+        if not improved or decrease < tolerance:
+            break
+    log.debug("retarget %s: %d iterations, cost %.6g", name, it + 1, cost)
+
+    kp = rig_keypoints(rig_at(shared, False), pose, trans).numpy()
+    residual = np.linalg.norm(kp - X_np, axis=-1) * 1000.0
+    valid = valid & np.isfinite(residual[:, core]).all(-1) & np.isfinite(pose.numpy()).all((1, 2))
+    beta = shared[:S]
+    offsets = shared[S:] if fit_offsets else torch.zeros(OFFSET_DIM, dtype=dtype)
+    return Retargeted(
+        pose=pose.numpy(),
+        shape=beta.numpy(),
+        translation=trans.numpy(),
+        joint_offsets=offsets.numpy(),
+        residual_mm=residual,
+        valid=valid,
+        fps=float(fps),
+        source=source,
+        name=name,
+    )

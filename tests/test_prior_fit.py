@@ -1,0 +1,87 @@
+"""The shipped pose priors (bundlebody.prior.files) and the fitting helpers (bundlebody.prior.fit)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bundlebody.body.anny import ANNY_OPTIMISED_BONES
+from bundlebody.errors import BundleBodyError
+from bundlebody.motion import read_npz
+from bundlebody.motion.retarget import retarget
+from bundlebody.prior.files import PRIOR_FILES, default_prior_path, load_pose_prior
+from bundlebody.prior.fit import (
+    SequenceEntry,
+    backwards_knees,
+    is_held_out,
+    knee_flexion_sign,
+    pose_vectors,
+    random_poses,
+)
+
+BONES = tuple(ANNY_OPTIMISED_BONES[1:])
+
+
+@pytest.mark.parametrize("name", sorted(PRIOR_FILES))
+def test_shipped_priors_load(name):
+    path = default_prior_path(name)
+    assert path.stat().st_size < 1_000_000
+    assert path.with_suffix(".txt").is_file()
+    mix = load_pose_prior(name, bones=BONES)
+    assert mix.dim == 3 * (len(ANNY_OPTIMISED_BONES) - 1) == 45
+    assert mix.means.shape[0] == 8
+    assert "Licence" in mix.provenance and "held out" in mix.provenance.lower()
+    if "hdm05" in name:
+        assert "CC BY-SA 3.0" in mix.provenance
+    else:
+        assert "HDM05, SMPL" in mix.provenance  # "No HDM05, SMPL, AMASS or NC data."
+
+
+def test_bad_prior_path_and_name(tmp_path):
+    with pytest.raises(BundleBodyError):
+        load_pose_prior(tmp_path / "missing.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not an npz")
+    with pytest.raises(BundleBodyError):
+        load_pose_prior(bad)
+    with pytest.raises(BundleBodyError):
+        default_prior_path("no_such_prior")
+    with pytest.raises(BundleBodyError):
+        load_pose_prior("cmu", bones=BONES[:-1])
+
+
+def test_split_is_fixed():
+    e = lambda f, s, subj, trial: SequenceEntry(f, s, subj, trial, 100, 120.0)  # noqa: E731
+    assert is_held_out(e("npz/cmu_convseq2seq/test_walking_6.npz", "cmu_convseq2seq", "cmu_unknown", "x"))
+    assert not is_held_out(e("npz/cmu_convseq2seq/train_walking_1.npz", "cmu_convseq2seq", "cmu_unknown", "x"))
+    assert is_held_out(e("npz/cmu_usc_csci520/09_06.npz", "cmu_usc_csci520", "cmu_09", "09_06"))
+    assert not is_held_out(e("npz/cmu_usc_csci520/07_05.npz", "cmu_usc_csci520", "cmu_07", "07_05"))
+    assert is_held_out(e("npz/hdm05/HDM_dg_x.npz", "hdm05", "hdm05_dg", "x"))
+
+
+def test_knee_flexion_axis(anny32):
+    # Normal flexion swings the ankle behind the knee; the backwards version must point the other way.
+    assert knee_flexion_sign(anny32) in (1.0, -1.0)
+    x = torch.zeros(1, 45, dtype=torch.float64)
+    d = 3 * (ANNY_OPTIMISED_BONES.index("lowerleg01.L") - 1)
+    x[0, d] = 1.0 * knee_flexion_sign(anny32)
+    y = backwards_knees(x, anny32)
+    assert float(y[0, d] * knee_flexion_sign(anny32)) < -1.0
+
+
+@pytest.mark.parametrize("name", sorted(PRIOR_FILES))
+def test_held_out_frames_score_better(anny32, shared_data, name):
+    path = shared_data / "mocap" / "npz" / "cmu_usc_csci520" / "09_06.npz"  # held out: subject 09 (run)
+    if not path.is_file():
+        pytest.skip("09_06 not in the shared corpus")
+    result = retarget(anny32, read_npz(path), fps=30.0, iterations=20)
+    x = torch.from_numpy(pose_vectors(result))
+    assert len(x) > 20
+    mix = load_pose_prior(name)
+    real = float(mix.negative_log_likelihood(x).mean())
+    rand = float(mix.negative_log_likelihood(random_poses(len(x), mix.dim)).mean())
+    back = float(mix.negative_log_likelihood(backwards_knees(x, anny32)).mean())
+    assert real < rand - 50.0, (real, rand)
+    assert real < back - 20.0, (real, back)
+    assert np.isfinite(real)

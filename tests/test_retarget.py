@@ -1,0 +1,77 @@
+"""Retargeting mocap std17 joints onto Anny (bundlebody.motion.retarget)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bundlebody.body.anny import ANNY_TO_CAMERA
+from bundlebody.body.model import LIMB12_STD17, STD17_NAMES
+from bundlebody.body.rig import rig_keypoints
+from bundlebody.motion import Motion, read_npz
+from bundlebody.motion.retarget import CORE15_STD17, Retargeted, retarget
+
+
+def _synthetic_motion(body, frames: int = 12, seed: int = 0):
+    """A motion made by posing Anny's own std17 rig (known pose, shape, translation, any yaw)."""
+    g = torch.Generator().manual_seed(seed)
+    B = len(body.optimised_bones)
+    shape = torch.tensor([0.6, -0.4, 0.3, -0.2, 0.5, 0.2], dtype=torch.float64)
+    pose = 0.35 * torch.randn(frames, B, 3, generator=g, dtype=torch.float64)
+    yaw = torch.linspace(-3.0, 3.0, frames, dtype=torch.float64)  # about camera -y (up): any heading
+    pose[:, 0] = 0.1 * torch.randn(frames, 3, generator=g, dtype=torch.float64)
+    pose[:, 0, 1] = yaw
+    trans = torch.tensor([0.3, -0.9, 4.0], dtype=torch.float64) + 0.2 * torch.randn(frames, 3, generator=g, dtype=torch.float64)
+    rig = body.keypoint_rig(shape, "std17", shape_derivatives=False)
+    cam = rig_keypoints(rig, pose, trans).numpy()
+    world = cam @ ANNY_TO_CAMERA.numpy()  # X_world = C^T X_cam
+    motion = Motion(
+        joints=world, fps=30.0, joint_names=STD17_NAMES, parents=np.full(17, -1), std17=world, glitch_mask=np.zeros(frames, dtype=bool),
+        source="synthetic", name="anny_posed",
+    )  # fmt: skip
+    return motion, cam
+
+
+def test_retarget_recovers_posed_anny(anny32):
+    motion, cam = _synthetic_motion(anny32)
+    result = retarget(anny32, motion, fps=30.0, iterations=40)
+    assert isinstance(result, Retargeted)
+    F, B = cam.shape[0], len(anny32.optimised_bones)
+    assert result.pose.shape == (F, B, 3) and result.translation.shape == (F, 3)
+    assert result.shape.shape == (anny32.shape_dim,) and result.residual_mm.shape == (F, 17)
+    assert result.valid.all()
+    # Random 0.35 rad poses on every bone plus any heading: the joints come back to a few mm (the
+    # small pose regulariser and a hard frame or two keep the worst joint above the median).
+    per_joint = np.median(result.residual_mm, axis=0)
+    assert np.all(per_joint < 5.0), per_joint
+    assert np.median(result.residual_mm) < 3.0
+
+
+def test_retarget_masks_missing_and_glitch(anny32):
+    motion, _ = _synthetic_motion(anny32, frames=6, seed=1)
+    std = np.array(motion.std17)
+    std[2, 3] = np.nan  # a missing ankle
+    std[:, 4] = np.nan  # no toes at all (like AIST++)
+    glitch = np.zeros(6, dtype=bool)
+    glitch[4] = True
+    m = Motion(joints=std, fps=30.0, joint_names=STD17_NAMES, parents=np.full(17, -1), std17=std, glitch_mask=glitch)
+    result = retarget(anny32, m, fps=30.0, iterations=25)
+    assert list(result.valid) == [True, True, False, True, False, True]
+    assert np.isnan(result.residual_mm[:, 4]).all()
+    assert np.all(np.isfinite(result.pose))
+    assert result.median_residual_mm() < 5.0
+
+
+def test_retarget_real_walk(anny32, shared_data):
+    path = shared_data / "mocap" / "npz" / "cmu_usc_csci520" / "07_05.npz"
+    if not path.is_file():
+        pytest.skip("07_05 not in the shared corpus")
+    motion = read_npz(path).frames(0, 240)  # 2 s at 120 fps -> 60 frames at 30 fps
+    result = retarget(anny32, motion, fps=30.0)
+    assert result.num_frames == 60 and result.valid.all()
+    limb = result.median_residual_mm(LIMB12_STD17)
+    assert limb < 30.0, limb
+    assert result.median_residual_mm(CORE15_STD17) < 30.0
+    # Upright, facing roughly the world's -Y (the camera): the root rotation is a plain yaw.
+    assert result.pose[:, 1:].std() < 1.0
