@@ -219,9 +219,9 @@ def _check_document(doc: dict, blob: bytes, frames: int, bones: int) -> dict:
     assert weights.dtype == np.float32 and (weights >= 0).all()
     np.testing.assert_allclose(weights.sum(1, dtype=np.float32), 1.0, atol=2e-7)
     assert joints.max() < bones
-    for row_j, row_w in zip(joints[:200], weights[:200]):  # non-zero influences are distinct joints
-        live = row_j[row_w > 0]
-        assert len(set(live.tolist())) == len(live)
+    live = np.where(weights > 0, joints, -1 - np.arange(4))  # non-zero influences name distinct joints
+    assert (np.sort(live, 1)[:, 1:] != np.sort(live, 1)[:, :-1]).all()
+    assert (joints[weights == 0] == 0).all()  # unused slots name joint 0 (validator practice)
     indices = accessor(doc, blob, prim["indices"])
     assert doc["accessors"][prim["indices"]]["componentType"] == 5125 and indices.max() < V
     assert doc["accessors"][prim["indices"]]["count"] % 3 == 0
@@ -362,6 +362,19 @@ def test_smpl_style_npz_reproduces_the_model(smpl_fits, smpl_body, tmp_path, up)
     D = rotvec_to_rotmat(torch.as_tensor(clip.pose))
     _, H = smpl_body._kinematics(D, torch.as_tensor(rest), torch.as_tensor(clip.root_translation))
     np.testing.assert_allclose(joints, H.numpy() @ camera_to_world(up).T, atol=1e-6)
+
+
+def test_smpl_fit_without_its_model_file(smpl_fits, tmp_path):
+    from typer.testing import CliRunner
+
+    from bundlebody.cli import app
+
+    runner = CliRunner()
+    bad = runner.invoke(app, ["export", str(smpl_fits), "--format", "bvh", "--out", str(tmp_path / "s.bvh")])
+    assert bad.exit_code == 2 and "--model" in bad.output and not (tmp_path / "s.bvh").exists()
+    ok = runner.invoke(app, ["export", str(smpl_fits), "--format", "npz", "--out", str(tmp_path / "c.npz")])
+    assert ok.exit_code == 0 and "SMPL-style npz not written" in ok.output and "--model" in ok.output
+    assert (tmp_path / "c.npz").exists() and not (tmp_path / "c.smpl.npz").exists()
 
 
 def test_smpl_fit_exports_bvh_and_glb(smpl_fits, smpl_body, tmp_path):

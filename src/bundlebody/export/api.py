@@ -245,5 +245,10 @@ def export_fits(
         except BundleBodyError as error:
             notes.append(str(error))
         else:
-            paths.append(write_smpl_npz(smpl_output_for(target), clip, body(), up=world))
+            try:
+                smpl_body = body()
+            except BundleBodyError as error:  # the copy stands; say why the SMPL-style file is missing
+                notes.append(f"SMPL-style npz not written: {error}")
+            else:
+                paths.append(write_smpl_npz(smpl_output_for(target), clip, smpl_body, up=world))
     return ExportResult(paths=paths, notes=notes)

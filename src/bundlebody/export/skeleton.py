@@ -145,14 +145,14 @@ def folded_vertex_weights(body) -> np.ndarray:
 def top_influences(weights: np.ndarray, count: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """The ``count`` largest weights per vertex, renormalised: ``(V, count)`` indices and float32 weights.
 
-    Slots without influence get weight 0 and the vertex's first bone index (never a duplicate non-zero
-    influence). The float32 weights are corrected so that each row sums to 1 in float32 arithmetic.
+    Slots without influence get weight 0 and joint index 0 (glTF practice: the validator flags zero-weight
+    slots that name another joint; a duplicate index with zero weight is allowed). The float32 weights are corrected so that each row sums to 1 in float32 arithmetic.
     """
     order = np.argsort(-weights, axis=1, kind="stable")[:, :count]
     top = np.take_along_axis(weights, order, 1)
     top = np.where(top > 1e-7, top, 0.0)
     top = top / top.sum(1, keepdims=True)
-    order = np.where(top > 0, order, order[:, :1])
+    order = np.where(top > 0, order, 0)
     w32 = top.astype(np.float32)
     w32[:, 0] += np.float32(1.0) - w32.sum(1, dtype=np.float32)  # the largest absorbs the rounding
     return order.astype(np.int64), w32
