@@ -4,7 +4,8 @@ Each clip: a real mocap sequence from ../shared/data/mocap retargeted onto the d
 seen by a drifting weak-perspective camera (450 px frame), 3 px detection noise and 10% dropped
 keypoints, initialised from a noisy per-frame estimate (0.08 rad per bone, 0.3 shape, 3% scale, 4 px).
 Energy: the ``h36m`` preset with the shipped CMU pose prior. Both solvers run to convergence (relative
-energy change < 1e-9, or gradient max-norm < 1e-8). One thread.
+energy change per accepted step < 1e-6 for LM, its default; SciPy's relative reduction < 1e-9 for
+L-BFGS, the reference's usual rule), and the final energies are printed side by side. One thread.
 
 Prints per T: ms/frame of LM and L-BFGS, their ratio, final energies, iterations, peak RSS during
 each solve, and LM's per-iteration cost split (Jacobian / assembly / solve / trial evaluation).
@@ -98,8 +99,8 @@ def main() -> None:
     torch.set_num_threads(1)
     body = AnnyBody()
     prior = load_pose_prior("cmu")
-    config = SolverConfig(max_iterations=200)
-    lbfgs_config = SolverConfig(max_iterations=20000)
+    config = SolverConfig(max_iterations=200)  # LM: its default stopping rule (relative change < 1e-6)
+    lbfgs_config = SolverConfig(max_iterations=20000, relative_tolerance=1e-9)  # the reference: SciPy's 1e-9 rule
     results = []
     for T in args.frames:
         problem, file, fps = build_problem(body, prior, T)

@@ -280,7 +280,7 @@ def test_lm_and_lbfgs_reach_the_same_minimum(anny32, prior) -> None:
     T = 4
     clip = _clip(anny32, T)
     problem = _problem(anny32, clip, PRESETS["h36m"], prior)
-    p_lm, r_lm = lm.solve_lm(problem, config=SolverConfig(max_iterations=100))
+    p_lm, r_lm = lm.solve_lm(problem, config=SolverConfig(max_iterations=100, relative_tolerance=1e-10))
     p_bf, r_bf = solve_lbfgs(problem, config=SolverConfig(max_iterations=3000, relative_tolerance=1e-10))
     assert r_bf.solver == "lbfgs"
     e_lm = float(energy(problem, p_lm, _rig(problem, p_lm.shape)).total)

@@ -92,6 +92,8 @@ class AnnyBody:
         self.faces = m.get_triangular_faces().to(torch.long)
         self.vertex_count = int(m.template_vertices.shape[0])
         self._std17_bones = tuple(self.bone_names.index(b) for b in ANNY_STD17_BONES)
+        self._parent_index = torch.tensor([max(p, 0) for p in self.bone_parents])  # root -> itself (zero offset)
+        self._path_matrix = _path_matrix(self.bone_parents)
         self._coco = _coco_regressor(m)
         self._coco64 = _coco_regressor(self._anny64)
 
@@ -243,15 +245,13 @@ class AnnyBody:
         rest_R = _rest_orientations(m, coeffs)  # (F, 3, 3)
         U = m.reference_bone_orientations.to(torch.float64)
         A_rest_to_ref = U @ rest_R.transpose(-1, -2)  # (F, 3, 3)
-        # Reference heads: q_c = q_p + A_p (h_c - h_p), A_0 taken as I (Anny's kinematics).
+        # Reference heads: q_c = q_p + A_p (h_c - h_p), A_0 taken as I (Anny's kinematics), i.e. the sum of
+        # the rotated bone offsets along each bone's path from the root: one product with the path matrix.
         parents = self.bone_parents
-        A_chain = A_rest_to_ref.clone()
-        A_chain[0] = torch.eye(3, dtype=torch.float64)
-        q_list = [heads[0]]
-        for c in range(1, len(parents)):
-            p = parents[c]
-            q_list.append(q_list[p] + A_chain[p] @ (heads[c] - heads[p]))
-        q = torch.stack(q_list)
+        A_chain = torch.cat([torch.eye(3, dtype=torch.float64)[None], A_rest_to_ref[1:]], 0)
+        par = self._parent_index
+        offsets_ref = (A_chain[par] @ (heads - heads[par])[..., None]).squeeze(-1)  # (F, 3); root row is 0
+        q = self._path_matrix @ offsets_ref
         c_kc = basis["point_weights"]
         if "bone_points" in basis:  # keypoints at bone heads: c = 1 on the bone, no offset
             offsets = torch.zeros(*c_kc.shape, 3, dtype=torch.float64)
@@ -262,6 +262,18 @@ class AnnyBody:
         # Only head differences enter the chain; put the root's head at the rig's origin.
         q = q - q[0]
         return LbsRigInputs(parents=parents, reference_heads=q, point_weights=c_kc, point_offsets=offsets)
+
+
+def _path_matrix(parents: tuple[int, ...]) -> torch.Tensor:
+    """``(F, F)`` float64 with ``[c, b] = 1`` when bone b lies on the path from the root to bone c (c included)."""
+    F = len(parents)
+    P = torch.zeros(F, F, dtype=torch.float64)
+    for c in range(F):
+        b = c
+        while b > 0:
+            P[c, b] = 1.0
+            b = parents[b]
+    return P
 
 
 def _blendshape_coefficients(m, phenotypes: torch.Tensor) -> torch.Tensor:

@@ -276,6 +276,7 @@ def solve_lm(
         record = IterationRecord(iteration, e_trial if accepted else e_current, accepted, damping, curvature,
                                  timing["jacobian_s"], timing["assembly_s"], t1 - t0, t2 - t1)  # fmt: skip
         report.iterations.append(record)
+        timing = {"jacobian_s": 0.0, "assembly_s": 0.0}  # a rejected step reuses this linearisation
         if progress is not None:
             progress(record)
         if accepted:
