@@ -318,5 +318,87 @@ def export(
         _fail(error)
 
 
+benchmark_app = typer.Typer(help="Accuracy benchmarks on free real motion (the paper's Table 1 ablation).", no_args_is_help=True)
+app.add_typer(benchmark_app, name="benchmark")
+
+
+@benchmark_app.command("mocap")
+def benchmark_mocap(
+    paths: list[Path] = typer.Argument(..., help="Sequences in the shared mocap npz format (files or folders)."),
+    observation: str = typer.Option("detector", help="gt (exact projections) | detector (detector-like noise)."),
+    fps: float = typer.Option(10.0, help="Resample the motion to this frame rate."),
+    seed: int = typer.Option(0, help="Seed of the virtual camera and the observation noise."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results JSON here."),
+    rows: str = typer.Option("init,E_R,E_R+E_P,E_R+E_P+E_T", help="Rows to run (comma-separated)."),
+    preset: str = typer.Option("h36m", help="Energy weights preset."),
+    max_frames: Optional[int] = typer.Option(300, help="Frames per sequence at most (after resampling)."),
+    init: str = typer.Option("lifter", help="Per-frame initialiser for every row: lifter | rest."),
+    quiet: bool = typer.Option(False, "--quiet"),
+) -> None:
+    """Run init / E_R / E_R+E_P / E_R+E_P+E_T on each sequence; print a table like the paper's and write JSON."""
+    try:
+        _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset, max_frames, init, quiet)
+    except BundleBodyError as error:
+        _fail(error)
+
+
+def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name, max_frames, init, quiet) -> None:
+    from tqdm import tqdm
+
+    from bundlebody.config import preset
+    from bundlebody.eval.mocap_benchmark import ROWS, average_rows, expand_paths, make_benchmark_clip, run_rows
+    from bundlebody.io.atomic import atomic_write_json
+
+    if observation not in ("gt", "detector"):
+        raise BundleBodyError(f"observation must be gt or detector, got {observation!r}", where="--observation")
+    chosen = [r.strip() for r in rows.split(",") if r.strip()]
+    unknown = [r for r in chosen if r not in ROWS]
+    if unknown:
+        raise BundleBodyError(f"unknown rows {unknown} (have {', '.join(ROWS)})", where="--rows")
+    files = expand_paths(paths)
+    missing = [str(f) for f in files if not f.exists()]
+    if missing or not files:
+        raise BundleBodyError(f"no such sequence file(s): {', '.join(missing) or 'none given'}", where="PATH")
+    weights = preset(preset_name)
+    body = load_body(quiet)
+    prior = _default_prior(body, quiet)
+    if init == "lifter":
+        from bundlebody.init.lifter import lifter_initialisation as initialise
+    elif init == "rest":
+        from bundlebody.fitting import rest_initialisation as initialise
+    else:
+        raise BundleBodyError(f"unknown initialiser {init!r} (lifter | rest)", where="--init")
+    sequences = []
+    for f in tqdm(files, desc="sequences", disable=quiet):
+        clip = make_benchmark_clip(body, f, observation, fps, seed, max_frames=max_frames)
+        result, _ = run_rows(body, clip, initialise, prior, chosen, weights)
+        sequences.append({"path": str(f), "frames": int(clip.observations.shape[0]),
+                          "retarget_residual_mm": clip.retarget_residual_mm, "rows": result})  # fmt: skip
+    averaged = average_rows([s["rows"] for s in sequences])
+    report = {
+        "rows": averaged, "sequences": sequences, "observation": observation, "fps": fps, "seed": seed,
+        "preset": preset_name, "init": init, "version": __version__,
+    }  # fmt: skip
+    typer.echo(format_table(averaged, f"{len(files)} sequence(s), observation={observation}, fps={fps:g}, seed={seed}, preset={preset_name}"))
+    if json_out is not None:
+        atomic_write_json(json_out, report)
+        if not quiet:
+            typer.echo(f"wrote {json_out}")
+
+
+def format_table(rows: dict, title: str) -> str:
+    """The benchmark table as text, with each row's change against ``init``."""
+    lines = [title, f"{'row':<14}{'MPJPE':>9}{'PA-MPJPE':>10}{'accel':>8}{'ord.depth':>10}{'ms/frame':>10}{'vs init':>18}"]
+    base = rows.get("init")
+    for name, r in rows.items():
+        delta = ""
+        if base is not None and name != "init":
+            delta = f"{100 * (r['mpjpe_mm'] / base['mpjpe_mm'] - 1):+.1f}% / {100 * (r['pa_mpjpe_mm'] / base['pa_mpjpe_mm'] - 1):+.1f}%"
+        lines.append(
+            f"{name:<14}{r['mpjpe_mm']:9.1f}{r['pa_mpjpe_mm']:10.1f}{r['accel_mm']:8.1f}{r['ordinal_depth_acc']:10.3f}{r['ms_per_frame']:10.1f}{delta:>18}"
+        )
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()

@@ -1,0 +1,220 @@
+"""The paper's ablation (Table 1) on free real motion: benchmark clips and the rows init, E_R, E_R+E_P, E_R+E_P+E_T.
+
+A clip: a real mocap sequence (shared npz format) resampled to ``fps``, retargeted onto the body model
+(so the observed keypoints are the model's COCO-17, as detectors give), seen by a seeded virtual
+pinhole camera (azimuth anywhere, elevation 0-30 deg, distance 3.5-7 m, focal 900-1600 px, 1280 x 720
+px, optionally a slowly orbiting camera), observed by ``gt`` or ``detector`` (``eval.observations``).
+
+Ground truth is the **raw** motion: errors are on the 12 limb joints of the fitted body's std17 against
+the source's own std17 joints (pelvis-aligned; PA-MPJPE per frame with scale); and, so the retargeting
+residual stays visible, also on all COCO-17 keypoints against the retargeted body (``*_vs_retargeted``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from bundlebody.body.model import LIMB12_STD17, BodyModel
+from bundlebody.body.rig import rig_keypoints
+from bundlebody.body.rotations import rotvec_to_rotmat, rotmat_to_rotvec
+from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
+from bundlebody.eval import metrics
+from bundlebody.eval.observations import DetectorNoise, detector_observations, gt_observations
+from bundlebody.fitting import fit_keypoints
+from bundlebody.motion.npz import read_npz
+from bundlebody.motion.retarget import camera_targets, retarget
+from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.solve.problem import BodyParams
+
+ROWS: tuple[str, ...] = ("init", "E_R", "E_R+E_P", "E_R+E_P+E_T")
+ROW_TERMS = {"E_R": "R", "E_R+E_P": "RP", "E_R+E_P+E_T": "RPT"}
+IMAGE_SIZE = (1280.0, 720.0)
+
+
+@dataclass(frozen=True)
+class BenchmarkClip:
+    """One benchmark clip.
+
+    Attributes:
+        name: the sequence's file stem; path: its file.
+        fps: frames per second after resampling.
+        observations: ``(T, 17, 3)`` [x, y, conf] px.
+        raw_std17: ``(T, 17, 3)`` the source's own joints, camera frame, m (NaN where missing).
+        retargeted_coco: ``(T, 17, 3)`` the retargeted body's COCO-17 keypoints, camera frame, m.
+        valid: ``(T,)`` frames usable as ground truth (not glitches).
+        retarget_residual_mm: median retargeting residual on the limb joints, mm.
+    """
+
+    name: str
+    path: str
+    fps: float
+    observations: np.ndarray
+    raw_std17: np.ndarray
+    retargeted_coco: np.ndarray
+    valid: np.ndarray
+    retarget_residual_mm: float
+
+
+def _view_rotations(T: int, rng: np.random.Generator, moving: bool) -> np.ndarray:
+    """``(T, 3, 3)`` camera-frame rotations: azimuth about the vertical (y) axis, then elevation about x."""
+    azimuth = rng.uniform(0, 2 * math.pi) + (np.linspace(0, rng.uniform(-0.5, 0.5), T) if moving else np.zeros(T))
+    elevation = np.deg2rad(rng.uniform(0, 30))
+    yaw = np.zeros((T, 3))
+    yaw[:, 1] = azimuth
+    pitch = np.array([-elevation, 0.0, 0.0])  # looking down at the person: rotate the world up-and-away
+    R = rotvec_to_rotmat(torch.from_numpy(pitch)).numpy() @ rotvec_to_rotmat(torch.from_numpy(yaw)).numpy()
+    return R
+
+
+def make_benchmark_clip(
+    body: BodyModel,
+    path: Path,
+    observation: str = "detector",
+    fps: float = 10.0,
+    seed: int = 0,
+    moving_camera: bool = True,
+    max_frames: int | None = None,
+    noise: DetectorNoise = DetectorNoise(),
+) -> BenchmarkClip:
+    """Build one benchmark clip from a shared-format npz sequence (see the module docstring)."""
+    if observation not in ("gt", "detector"):
+        raise ValueError(f"observation must be 'gt' or 'detector', got {observation!r}")
+    motion = read_npz(Path(path))
+    raw, glitch, out_fps = camera_targets(motion, fps, max_frames)
+    target = retarget(body, motion, fps=fps, max_frames=max_frames)
+    T = target.num_frames
+    rng = np.random.default_rng(seed)
+    R = _view_rotations(T, rng, moving_camera)
+    centre = np.nanmean(target.translation, 0)
+    distance = rng.uniform(3.5, 7.0)
+    focal = rng.uniform(900, 1600)
+    place = np.array([0.0, 0.0, distance])
+    # Re-view the world: X' = R (X - centre) + place, for the raw joints and the retargeted body alike.
+    raw_view = np.einsum("tij,tkj->tki", R, raw - centre) + place
+    pose = target.pose.copy()
+    root = rotvec_to_rotmat(torch.from_numpy(pose[:, 0])).numpy()
+    pose[:, 0] = rotmat_to_rotvec(torch.from_numpy(R @ root)).numpy()
+    translation = np.einsum("tij,tj->ti", R, target.translation - centre) + place
+    rig = body.keypoint_rig(torch.as_tensor(target.shape, dtype=torch.float64), "coco17", shape_derivatives=False)
+    coco = rig_keypoints(rig.to(torch.float64), torch.from_numpy(pose), torch.from_numpy(translation)).numpy()
+    principal = np.array(IMAGE_SIZE) / 2 + rng.uniform(-80, 80, size=2)
+    projected = focal * coco[..., :2] / coco[..., 2:] + principal
+    if observation == "gt":
+        obs = gt_observations(projected)
+    else:
+        obs = detector_observations(projected, coco[..., 2], rng, noise)
+    valid = target.valid & ~glitch[:T]
+    residual = target.residual_mm[valid][:, list(LIMB12_STD17)]
+    return BenchmarkClip(
+        name=Path(path).stem,
+        path=str(path),
+        fps=out_fps,
+        observations=obs,
+        raw_std17=raw_view,
+        retargeted_coco=coco,
+        valid=valid,
+        retarget_residual_mm=float(np.nanmedian(residual)) if residual.size else float("nan"),
+    )
+
+
+def _row_errors(body: BodyModel, params: BodyParams, clip: BenchmarkClip, coco_fit: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-frame errors of one row's fit (mm), limb joints vs the raw motion and COCO-17 vs the retargeted body."""
+    rig = body.keypoint_rig(params.shape.to(torch.float64), "std17", shape_derivatives=False).to(torch.float64)
+    std17 = rig_keypoints(rig, params.pose.to(torch.float64)).numpy()
+    limbs = list(LIMB12_STD17)
+    gt = clip.raw_std17 - clip.raw_std17[:, :1]  # pelvis-aligned
+    pred = std17 - std17[:, :1]
+    valid = np.repeat(clip.valid[:, None], len(limbs), 1)
+    hips = [11, 12]
+    coco_gt = clip.retargeted_coco - clip.retargeted_coco[:, hips].mean(1, keepdims=True)
+    coco_pred = coco_fit - coco_fit[:, hips].mean(1, keepdims=True)
+    return {
+        "mpjpe": 1000 * metrics.mpjpe(pred[:, limbs], gt[:, limbs], valid, align="none"),
+        "pa_mpjpe": 1000 * metrics.pa_mpjpe(pred[:, limbs], gt[:, limbs], valid),
+        "accel": 1000 * metrics.acceleration_error(pred[:, limbs], gt[:, limbs], valid, align="none"),
+        "ordinal": (pred[:, limbs], gt[:, limbs], valid),
+        "mpjpe_vs_retargeted": 1000 * metrics.mpjpe(coco_pred, coco_gt, np.repeat(clip.valid[:, None], 17, 1), align="none"),
+    }
+
+
+def _summaries(per_frame: Sequence[dict], seconds: float, frames: int) -> dict[str, float]:
+    cat = lambda k: np.concatenate([p[k] for p in per_frame])  # noqa: E731
+    correct = compared = 0
+    for p in per_frame:
+        counts = metrics.ordinal_depth_counts(*p["ordinal"])
+        correct, compared = correct + counts.correct, compared + counts.compared
+    return {
+        "mpjpe_mm": float(np.nanmean(cat("mpjpe"))),
+        "pa_mpjpe_mm": float(np.nanmean(cat("pa_mpjpe"))),
+        "accel_mm": float(np.nanmean(cat("accel"))),
+        "ordinal_depth_acc": float(correct / compared) if compared else float("nan"),
+        "ms_per_frame": 1000 * seconds / max(frames, 1),
+        "frames": int(sum(np.isfinite(p["mpjpe"]).sum() for p in per_frame)),
+        "mpjpe_vs_retargeted_mm": float(np.nanmean(cat("mpjpe_vs_retargeted"))),
+    }
+
+
+def run_rows(
+    body: BodyModel,
+    clip: BenchmarkClip,
+    initialise: Callable[[BodyModel, torch.Tensor], BodyParams],
+    prior: GaussianMixture | None,
+    rows: Sequence[str] = ROWS,
+    weights: EnergyWeights = PRESETS["h36m"],
+    solver: SolverConfig = SolverConfig(),
+) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
+    """Every row on one clip: ``({row: summary}, {row: per-frame MPJPE mm})``."""
+    keypoints = torch.from_numpy(clip.observations)
+    t0 = time.perf_counter()
+    init = initialise(body, keypoints)
+    init_seconds = time.perf_counter() - t0
+    out, curves = {}, {}
+    for row in rows:
+        if row == "init":
+            result = fit_keypoints(body, keypoints, IMAGE_SIZE, weights, "none", solver, init, prior, "h36m")
+            seconds = init_seconds
+        else:
+            t0 = time.perf_counter()
+            w = weights.with_terms(ROW_TERMS[row])
+            result = fit_keypoints(body, keypoints, IMAGE_SIZE, w, "lm", solver, init, prior, "h36m")
+            seconds = time.perf_counter() - t0 + init_seconds
+        errors = _row_errors(body, result.params, clip, result.keypoints_3d.numpy())
+        out[row] = _summaries([errors], seconds, clip.observations.shape[0])
+        curves[row] = errors["mpjpe"]
+    return out, curves
+
+
+def average_rows(per_sequence: Sequence[dict[str, dict]]) -> dict[str, dict]:
+    """Frame-weighted averages of every row's metrics over sequences."""
+    rows = per_sequence[0].keys()
+    out = {}
+    for row in rows:
+        frames = np.array([s[row]["frames"] for s in per_sequence], dtype=float)
+        total = frames.sum()
+        avg = {}
+        for key in per_sequence[0][row]:
+            if key == "frames":
+                avg[key] = int(total)
+            else:
+                vals = np.array([s[row][key] for s in per_sequence], dtype=float)
+                avg[key] = float(np.nansum(vals * frames) / total) if total else float("nan")
+        out[row] = avg
+    return out
+
+
+def expand_paths(paths: Sequence[Path]) -> list[Path]:
+    """Files as given, folders expanded to their ``*.npz`` files (sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        out.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
+    return out
+
+
+__all__ = ["ROWS", "BenchmarkClip", "make_benchmark_clip", "run_rows", "average_rows", "expand_paths"]
