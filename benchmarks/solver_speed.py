@@ -94,6 +94,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, nargs="+", default=[100, 250, 1000])
     parser.add_argument("--lbfgs-max-frames", type=int, default=250, help="run the L-BFGS reference up to this T")
+    parser.add_argument("--lm-long-iterations", type=int, default=150, help="cap of the LM run that chases the L-BFGS energy")
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -121,7 +122,18 @@ def main() -> None:
                 "lbfgs_iterations": len(lb_report.iterations), "lbfgs_evaluations": lb_report.evaluations,
                 "lbfgs_stop": lb_report.stop_reason, "lbfgs_peak_rss_mb": lb_mem / 2**20,
                 "speedup": lb_s / lm_s, "lm_energy_le_lbfgs": lm_report.final_energy <= lb_report.final_energy * (1 + 1e-9),
+                "lm_relative_gap_to_lbfgs": (lm_report.final_energy - lb_report.final_energy) / abs(lb_report.final_energy),
             })  # fmt: skip
+            # How long LM needs to reach the L-BFGS reference's final energy (tolerance off, capped).
+            long_config = SolverConfig(max_iterations=args.lm_long_iterations, relative_tolerance=0.0, gradient_tolerance=0.0)
+            long_report, long_s, _ = run(solve_lm, problem, long_config)
+            reached = next((i for i, r in enumerate(long_report.iterations) if r.energy <= lb_report.final_energy), None)
+            if reached is not None:
+                spent = sum(r.jacobian_s + r.assembly_s + r.solve_s + r.evaluate_s for r in long_report.iterations[: reached + 1])
+                row.update({"lm_iterations_to_lbfgs_energy": reached + 1, "lm_ms_per_frame_to_lbfgs_energy": 1000 * spent / T,
+                            "speedup_at_lbfgs_energy": lb_s / spent})  # fmt: skip
+            row["lm_long_energy"] = long_report.final_energy
+            row["lm_long_iterations"] = len(long_report.iterations)
         results.append(row)
         print(json.dumps(row), flush=True)
     print()
@@ -133,6 +145,13 @@ def main() -> None:
             f"{r.get('speedup', float('nan')):7.1f} {r['lm_energy']:14.6f} {r.get('lbfgs_energy', float('nan')):14.6f} "
             f"{r['lm_iterations']:6d} {r.get('lbfgs_iterations', 0):6d} {r['lm_peak_rss_mb']:7.0f} {r['load_average']:5.2f}"
         )
+    for r in results:
+        if "lm_relative_gap_to_lbfgs" in r:
+            reach = r.get("lm_iterations_to_lbfgs_energy")
+            tail = (f"LM reaches the L-BFGS energy after {reach} iterations, {r['lm_ms_per_frame_to_lbfgs_energy']:.2f} ms/frame "
+                    f"({r['speedup_at_lbfgs_energy']:.0f}x faster than L-BFGS)" if reach else f"LM did not reach it in {r['lm_long_iterations']} iterations")
+            print(f"T={r['T']}: LM at its default stop is {100 * r['lm_relative_gap_to_lbfgs']:+.4f}% vs L-BFGS's final energy; {tail}; "
+                  f"LM after {r['lm_long_iterations']} iterations: {r['lm_long_energy']:.6f}")
     for r in results:
         b = r["lm_breakdown_ms_per_frame"]
         print(f"T={r['T']}: LM per-frame cost split (ms/frame): " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in b.items()))
