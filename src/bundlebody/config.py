@@ -117,9 +117,10 @@ class SolverConfig:
 
     Attributes:
         max_iterations: iteration cap (LM linearisations; L-BFGS iterations for the reference).
-        relative_tolerance: stop when an accepted step lowers the energy by less than this fraction. On
-            real motion the energy has long flat valleys (redundant spine and shoulder bones): below 1e-6
-            the last steps move poses along them while the energy changes by less than 1e-5 relative.
+        relative_tolerance: stop when two accepted steps in a row each lower the energy by less than this
+            fraction. On real motion the energy has long flat valleys (the redundant spine and shoulder
+            bones, unobservable twists): past this point LM keeps moving poses along them while the
+            energy changes by less than 1e-5 per step (see the solver benchmark's notes).
         gradient_tolerance: stop when the gradient's max-norm falls below this.
         initial_damping: Marquardt damping factor at the start.
         min_diagonal: floor of the damped diagonal (keeps flat directions solvable).
@@ -130,11 +131,11 @@ class SolverConfig:
     """
 
     max_iterations: int = 100
-    relative_tolerance: float = 1e-6
+    relative_tolerance: float = 1e-5
     gradient_tolerance: float = 1e-8
     initial_damping: float = 1e-3
     min_diagonal: float = 1e-6
-    isotropic_damping: float = 1.0
+    isotropic_damping: float = 0.1
     exact_switch: float = 1e-3
     threads: int = 1
 

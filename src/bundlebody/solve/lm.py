@@ -242,6 +242,7 @@ def solve_lm(
     damping = config.initial_damping
     nu = 2.0
     curvature = "irls"
+    small_steps = 0
     system, current, timing = linearise(problem, params, curvature)
     e_current = float(current.total)
     report.initial_energy = e_current
@@ -286,8 +287,11 @@ def solve_lm(
             nu = 2.0
             if curvature == "irls" and relative < config.exact_switch:
                 curvature = "exact"
-            if relative < config.relative_tolerance:
-                report.stop_reason = f"relative energy change {relative:.2e} < {config.relative_tolerance:g}"
+            # Stop after two accepted steps in a row each gain less than the tolerance: a single small step
+            # often just follows a rejection (high damping) and says little about convergence.
+            small_steps = small_steps + 1 if relative < config.relative_tolerance else 0
+            if small_steps >= 2:
+                report.stop_reason = f"relative energy change {relative:.2e} < {config.relative_tolerance:g} on two accepted steps"
                 break
             system, _, timing = linearise(problem, params, curvature)
             report.evaluations += 1
