@@ -189,7 +189,11 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
             bar.update(1)
             bar.set_postfix(energy=f"{record.energy:.4g}")
 
-    result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress)
+    # The robust energy (tau_R set, e.g. --preset kinetics) matches every frame to the best of its detections.
+    candidates = None
+    if weights.robust and sequence.max_people > 1:
+        candidates = torch.from_numpy(sequence.keypoints).to(torch.float64)
+    result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress, candidates)
     if bar is not None:
         bar.close()
     npz, summary = write_fit(out, result, body, fps=sequence.fps, extra_summary={"input": str(input)})
@@ -316,6 +320,99 @@ def export(
                 typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     except BundleBodyError as error:
         _fail(error)
+
+
+# ------------------------------------------------------------------------------------------ view / report
+# `bundlebody view` and `bundlebody report`: everything lives in bundlebody.viz.viewer / bundlebody.viz.report;
+# this block only parses options and loads the body model the mesh needs.
+
+
+def _view_body_for(model: Optional[Path], quiet: bool):
+    """The body model a clip was fitted with (Anny, or the SMPL-family file given with --model), loaded once."""
+    loaded: dict = {}
+
+    def body_for(clip):
+        key = (clip.body_model, int(clip.shape.shape[0]))
+        if key in loaded:
+            return loaded[key]
+        if clip.body_model == "anny":
+            body = load_body(quiet)
+        elif clip.body_model.startswith("smpl"):
+            if model is None:
+                raise BundleBodyError(f"this fit used {clip.body_model!r}: pass its model file with --model PATH for the mesh", where="--model")
+            import torch
+
+            from bundlebody.body.smpl import SmplBody
+
+            body = SmplBody(model, num_betas=int(clip.shape.shape[0]), dtype=torch.float64)
+            if body.name != clip.body_model:
+                raise BundleBodyError(f"{model} is {body.name!r}, the fit used {clip.body_model!r}", where="--model")
+        else:
+            raise BundleBodyError(f"unknown body model {clip.body_model!r}", where=str(clip.path))
+        loaded[key] = body
+        return body
+
+    return body_for
+
+
+@app.command()
+def view(
+    fits: list[Path] = typer.Argument(..., help="One or more fits.npz files; each is a track in its own colour."),
+    video: Optional[Path] = typer.Option(
+        None, "--video", help="NOT SUPPORTED YET: bundlebody has no video decoding. Accepted, noted, and ignored (no video is drawn)."
+    ),
+    out: Optional[Path] = typer.Option(None, "--out", help="The HTML page (default: next to FITS, e.g. fits.view.html; view.html for several)."),
+    serve: bool = typer.Option(False, "--serve", help="Also serve the page on http://127.0.0.1 until Ctrl-C (for a browser on another machine via port forwarding)."),
+    port: int = typer.Option(0, "--port", help="Port for --serve (0: any free port)."),
+    focal: Optional[float] = typer.Option(None, "--focal", help="Assumed focal length, px (default: the image's longest side), as in export."),
+    decimate: Optional[int] = typer.Option(None, "--decimate", help="Show every N-th frame (default: 1, or enough to keep --max-frames)."),
+    max_frames: int = typer.Option(3000, "--max-frames", help="Decimate tracks longer than this (when --decimate is not given)."),
+    no_mesh: bool = typer.Option(False, "--no-mesh", help="Skeleton and camera only (no body model needed)."),
+    model: Optional[Path] = typer.Option(None, "--model", help="The SMPL/SMPL-H/SMPL-X model file a SMPL-family fit used (for its mesh)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No output but errors."),
+) -> None:
+    """An interactive 3D viewer in the browser: one self-contained HTML page (three.js inline, no network) with
+    the fitted mesh (the GLB export, skinned per frame), the COCO-17 skeleton, the camera frustum and a
+    timeline, for one or more fits in different colours."""
+    try:
+        from bundlebody.viz.viewer import serve as serve_page
+        from bundlebody.viz.viewer import write_viewer
+
+        result = write_viewer(
+            fits, out, _view_body_for(model, quiet), mesh=not no_mesh, decimate=decimate, focal=focal,
+            max_frames=max_frames, video=video,
+        )  # fmt: skip
+        if not quiet:
+            for note in result.notes:
+                typer.echo(f"note: {note}", err=True)
+            typer.echo(f"wrote {result.path} ({result.path.stat().st_size / 1e6:.2f} MB): open it in a browser")
+        if serve:
+            serve_page(result.path, port=port, ready=lambda url: typer.echo(f"serving {url} (Ctrl-C to stop)"))
+    except BundleBodyError as error:
+        _fail(error)
+    except OSError as error:
+        _fail(BundleBodyError(str(error), where="--serve" if serve else "--out"))
+
+
+@app.command()
+def report(
+    paths: list[Path] = typer.Argument(..., help="fits.npz files and/or folders (searched recursively for fits.npz)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="The HTML file (default: fits.report.html beside one file, report.html inside one folder)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No output but errors."),
+) -> None:
+    """A self-contained HTML report (plots embedded, no external resources): per-frame energy terms, E_norm,
+    inlier frames, reprojection error, keypoint confidence and 2D overlay frames, one section per fit."""
+    try:
+        from bundlebody.viz.report import write_report
+
+        result = write_report(paths, out)
+        if not quiet:
+            typer.echo(f"wrote {result.path} ({len(result.fits)} fit(s), {result.path.stat().st_size / 1e6:.2f} MB)")
+    except BundleBodyError as error:
+        _fail(error)
+
+
+# ---------------------------------------------------------------------------------------- end view / report
 
 
 benchmark_app = typer.Typer(help="Accuracy benchmarks on free real motion (the paper's Table 1 ablation).", no_args_is_help=True)

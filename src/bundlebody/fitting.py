@@ -104,8 +104,12 @@ def fit_keypoints(
     prior: GaussianMixture | None = None,
     preset: str = "custom",
     progress=None,
+    candidates: torch.Tensor | None = None,
 ) -> Fit:
-    """Fit one person's clip. ``keypoints (T, 17, 3)`` [x, y, conf] image px (conf 0 = missing)."""
+    """Fit one person's clip. ``keypoints (T, 17, 3)`` [x, y, conf] image px (conf 0 = missing).
+
+    ``candidates (T, P, 17, 3)``: all detections of each frame, for the robust energy's inner min over people.
+    """
     if keypoints.ndim != 3 or keypoints.shape[1:] != (17, 3):
         raise BundleBodyError(f"keypoints must be (T, 17, 3), got {tuple(keypoints.shape)}", where="keypoints")
     if solver not in SOLVERS:
@@ -113,7 +117,7 @@ def fit_keypoints(
     keypoints = keypoints.to(torch.float64)
     if init is None:
         init = rest_initialisation(body, keypoints)
-    problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior)
+    problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior, candidates=candidates)
     if solver == "lm":
         params, report = solve_lm(problem, config=solver_config, progress=progress)
     elif solver == "lbfgs":
@@ -136,7 +140,7 @@ def package_fit(
     to_px = 1.0 / problem.pixel_scale
     length = float(trajectory_length(breakdown.keypoints_3d))
     total = float(breakdown.total)
-    observed = torch.cat([problem.keypoints_2d * to_px, problem.confidences[..., None]], -1)
+    observed = torch.cat([breakdown.detected_2d * to_px, breakdown.confidences[..., None]], -1)
     return Fit(
         params=BodyParams(params.shape, params.pose, params.camera * to_px),
         init=BodyParams(problem.init.shape, problem.init.pose, problem.init.camera * to_px),

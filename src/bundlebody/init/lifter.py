@@ -338,7 +338,7 @@ def load_lifter(path: str | Path | None = None, flip_average: bool = True) -> Li
     """Load a lifter (the shipped one by default). A missing, truncated or corrupt file, or one of another
     format, raises BundleBodyError naming the file."""
     path = default_lifter_path() if path is None else Path(path)
-    return _load_cached(str(path.resolve()), _stamp(path), flip_average)
+    return _load_cached(str(path), _stamp(path), flip_average)
 
 
 def _stamp(path: Path) -> tuple[int, int]:

@@ -151,14 +151,16 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
     current = energy(problem, params, rig)
 
     if w.use_reprojection:
-        r = x2 - problem.keypoints_2d.reshape(T, 2 * K)
+        # The detection each frame is matched to at this linearisation (the inner min switches between
+        # iterations; within one, the matched frame's residuals are those of that detection).
+        r = x2 - current.detected_2d.reshape(T, 2 * K)
         d, c = _robust_parts(rho["2d"], r, curvature)
-        conf = problem.confidences.repeat_interleave(2, dim=1) * w.lambda_R
+        conf = current.confidences.repeat_interleave(2, dim=1) * w.lambda_R
         if w.tau_R is not None:  # truncated frames are constant: no gradient, no curvature
             conf = conf * (current.reprojection_untruncated < w.tau_R).to(conf.dtype)[:, None]
         acc.unary(Jx, Jxb, conf * d, conf * c)
     if w.use_prior:
-        r = X3 - problem.keypoints_3d_init.reshape(T, 3 * K)
+        r = X3 - current.init_3d.reshape(T, 3 * K)
         d, c = _robust_parts(rho["3d"], r, curvature)
         scale = torch.full((T, 1), w.lambda_I, dtype=X.dtype)
         if w.tau_I is not None:

@@ -64,6 +64,10 @@ class Problem:
         prior: the joint-angle GMM over the non-root optimised bones, or None (E_J then off).
         pixel_scale: reference px per image px.
         image_size: ``(width, height)`` image px.
+        candidates_2d: ``(T, P, K, 3)`` [x, y, conf] reference px: every detection of the frame, for the
+            robust variant's inner min over people (paper §4); None: only ``keypoints_2d`` is fitted.
+        candidates_3d_init: ``(T, Q, K, 3)`` m: initial keypoints of every candidate (inner min of E_I);
+            None: only ``keypoints_3d_init``.
     """
 
     body: BodyModel
@@ -75,6 +79,8 @@ class Problem:
     prior: GaussianMixture | None
     pixel_scale: float
     image_size: tuple[float, float]
+    candidates_2d: torch.Tensor | None = None
+    candidates_3d_init: torch.Tensor | None = None
 
     @property
     def frames(self) -> int:
@@ -105,9 +111,15 @@ def make_problem(
     weights: EnergyWeights,
     image_size: tuple[float, float],
     prior: GaussianMixture | None = None,
+    candidates: torch.Tensor | None = None,
+    candidate_inits: list[BodyParams] | None = None,
 ) -> Problem:
     """Build a Problem from image-pixel inputs: ``keypoints_2d (T, K, 2)`` px, ``confidences (T, K)``,
-    ``init`` with its camera in image px. Missing or non-finite keypoints get confidence 0."""
+    ``init`` with its camera in image px. Missing or non-finite keypoints get confidence 0.
+
+    ``candidates (T, P, K, 3)`` [x, y, conf] px: all detections of each frame (zero-padded), for the inner
+    min of the robust reprojection term; ``candidate_inits``: further initial estimates whose keypoints
+    enter the inner min of E_I (each with the clip's frames)."""
     T = keypoints_2d.shape[0]
     if T == 0:
         raise BundleBodyError("the clip has no frames", where="keypoints")
@@ -133,6 +145,20 @@ def make_problem(
         )
     rig = body.keypoint_rig(init64.shape, "coco17", shape_derivatives=False).to(torch.float64)
     X_init = rig_keypoints(rig, init64.pose)
+    cand_2d = cand_3d = None
+    if candidates is not None:
+        cand = candidates.to(torch.float64).clone()
+        if cand.ndim != 4 or cand.shape[0] != T or cand.shape[2:] != kp.shape[1:2] + (3,):
+            raise BundleBodyError(f"candidates must be (T, P, {kp.shape[1]}, 3), got {tuple(cand.shape)}", where="candidates")
+        bad_c = ~torch.isfinite(cand).all(-1)
+        cand[bad_c] = 0.0
+        cand[..., 2] = cand[..., 2].clamp(0.0, 1.0)
+        cand[..., :2] *= scale
+        cand_2d = cand
+    if candidate_inits:
+        extra = [rig_keypoints(body.keypoint_rig(c.shape.to(torch.float64), "coco17", shape_derivatives=False).to(torch.float64),
+                               c.pose.to(torch.float64)) for c in candidate_inits]  # fmt: skip
+        cand_3d = torch.stack([X_init, *extra], 1)
     return Problem(
         body=body,
         keypoints_2d=kp * scale,
@@ -143,6 +169,8 @@ def make_problem(
         prior=prior,
         pixel_scale=scale,
         image_size=(float(image_size[0]), float(image_size[1])),
+        candidates_2d=cand_2d,
+        candidates_3d_init=cand_3d,
     )
 
 
@@ -156,6 +184,9 @@ class EnergyBreakdown:
         keypoints_2d: ``(T, K, 2)`` reference px.
         reprojection_untruncated: ``(T,)`` the unweighted reprojection error before the truncation at tau_R.
         initialisation_untruncated: ``(T,)`` the unweighted initialisation error before the truncation at tau_I.
+        detected_2d, confidences: ``(T, K, 2)``, ``(T, K)`` the detection each frame is matched to (the inner
+            min over candidates, or the tracked detection).
+        init_3d: ``(T, K, 3)`` the initial keypoints each frame is matched to in E_I.
     """
 
     terms: dict[str, torch.Tensor]
@@ -163,6 +194,9 @@ class EnergyBreakdown:
     keypoints_2d: torch.Tensor
     reprojection_untruncated: torch.Tensor
     initialisation_untruncated: torch.Tensor
+    detected_2d: torch.Tensor
+    confidences: torch.Tensor
+    init_3d: torch.Tensor
 
     @property
     def per_frame(self) -> torch.Tensor:
@@ -185,13 +219,29 @@ def energy(problem: Problem, params: BodyParams, rig: KeypointRig) -> EnergyBrea
     zero = torch.zeros(problem.frames, dtype=X.dtype)
     out: dict[str, torch.Tensor] = {name: zero for name in TERM_NAMES}
     e_r = zero
+    detected, confidence = problem.keypoints_2d, problem.confidences
     if w.use_reprojection:
         # Robust variant (paper §4): the frame's *unweighted* error is truncated at tau_R (pixels), then weighted.
-        e_r = terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, 1.0, rho["2d"])
+        if problem.candidates_2d is not None:
+            # Inner min over the frame's detections; a frame with none keeps the tracked detection.
+            cand = problem.candidates_2d
+            per = terms.reprojection_energy(x[:, None], cand[..., :2], cand[..., 2], 1.0, rho["2d"])  # (T, P)
+            per = torch.where(cand[..., 2].sum(-1) > 0, per, torch.full_like(per, float("inf")))
+            best = per.detach().argmin(1)
+            has = torch.isfinite(per.detach().min(1).values)
+            picked = cand[torch.arange(problem.frames), best]
+            detected = torch.where(has[:, None, None], picked[..., :2], detected)
+            confidence = torch.where(has[:, None], picked[..., 2], confidence)
+        e_r = terms.reprojection_energy(x, detected, confidence, 1.0, rho["2d"])
         out["E_R"] = w.lambda_R * (e_r if w.tau_R is None else e_r.clamp_max(w.tau_R))
+    init_3d = problem.keypoints_3d_init
+    e_i = zero
     if w.use_prior:
+        if problem.candidates_3d_init is not None:
+            per = rho["3d"].value(X[:, None] - problem.candidates_3d_init).sum((-1, -2))  # (T, Q)
+            init_3d = problem.candidates_3d_init[torch.arange(problem.frames), per.detach().argmin(1)]
         e_i = terms.initialisation_energy(
-            X, problem.keypoints_3d_init, params.shape, problem.init.shape,
+            X, init_3d, params.shape, problem.init.shape,
             1.0, w.lambda_beta, rho["3d"], rho["shape"],
         )  # fmt: skip
         out["E_I"] = w.lambda_I * (e_i if w.tau_I is None else e_i.clamp_max(w.tau_I))
@@ -206,4 +256,7 @@ def energy(problem: Problem, params: BodyParams, rig: KeypointRig) -> EnergyBrea
         out["E_Tcam"] = terms.temporal_camera_energy(
             params.camera / problem.camera_unit, w.lambda_3, rho["camera"], w.penalise_camera_scale, cap
         )
-    return EnergyBreakdown(terms=out, keypoints_3d=X, keypoints_2d=x, reprojection_untruncated=e_r, initialisation_untruncated=e_i if w.use_prior else zero)
+    return EnergyBreakdown(
+        terms=out, keypoints_3d=X, keypoints_2d=x, reprojection_untruncated=e_r, initialisation_untruncated=e_i,
+        detected_2d=detected, confidences=confidence, init_3d=init_3d,
+    )  # fmt: skip

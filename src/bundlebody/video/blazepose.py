@@ -1,0 +1,631 @@
+"""MediaPipe BlazePose (Apache-2.0), multi-person, on LiteRT, with our own pre/post-processing.
+
+The two stock models from the mediapipe 0.10.21 wheel (:mod:`bundlebody.video.models`) run on the
+``ai-edge-litert`` TFLite runtime (works with numpy 2; mediapipe itself is not needed). What MediaPipe's
+graphs do around them is re-implemented here, following its calculators and graph options
+(``pose_detection_cpu.pbtxt``, ``pose_detection_to_roi.pbtxt``, ``pose_landmark_by_roi_cpu.pbtxt``,
+``tensors_to_pose_landmarks_and_segmentation.pbtxt`` and the Tasks ``pose_detector_graph``):
+
+1. **Detector** (``pose_detection.tflite``, input 224x224 RGB in ``[-1, 1]``, the image letterboxed
+   with black borders). Its 2254 SSD anchors are generated as ``SsdAnchorsCalculator`` does (5 layers,
+   strides 8, 16, 32, 32, 32, aspect ratio 1 plus the interpolated one, fixed anchor size, so
+   28*28*2 + 14*14*2 + 7*7*6 = 2254). Each anchor regresses a box (the *face* box) and 4 keypoints:
+   0 mid-hip centre, 1 a point whose distance from 0 is the radius of a circle around the whole body
+   and whose direction gives the body's rotation, 2 mid-shoulder centre, 3 the same for the upper body.
+   Scores are ``sigmoid(clip(raw, -100, 100))``; coordinates are ``raw / 224 + anchor centre``.
+   Overlapping detections are merged with *weighted* non-max suppression (IoU > 0.3: score-weighted mean
+   of the boxes and keypoints, the best score kept).
+2. **Alignment** (``AlignmentPointsRectsCalculator`` + ``RectTransformationCalculator``): a square
+   region of interest centred on keypoint 0, side ``2 * |kp1 - kp0| * 1.25``, rotated by
+   ``90deg - atan2(-(y1 - y0), x1 - x0)`` so that the body stands upright in the crop.
+3. **Landmarks** (``pose_landmark_full.tflite``, input the 256x256 rotated crop in ``[0, 1]``): 39
+   landmarks ``(x, y, z, visibility, presence)`` (33 body + 6 auxiliary; visibility and presence through a
+   sigmoid), a pose-presence flag (kept when >= 0.5), a 64x64x39 heatmap used to refine x, y
+   (``RefineLandmarksFromHeatmapCalculator``, kernel 7, refine when the window's max sigmoid >= 0.5),
+   then projected back into the image through the crop's rotation and scale.
+4. **COCO-17**: BlazePose landmarks 0, 2, 5, 7, 8, 11..16, 23..28 (eye *centres* for the eyes), the
+   landmark ``visibility`` as confidence. The person box spans the 33 body landmarks (clipped to the
+   image); its score is ``detector score * presence flag``.
+
+**Multi-person.** MediaPipe's solutions follow one person (or ``num_poses`` from one detector pass).
+Here every detection above ``min_detection_score`` after NMS gets its own landmark pass; two
+results whose keypoints nearly coincide (mean COCO-17 distance below 10% of the person's size) are
+the same person and the better one is kept.
+
+**Small people.** The detector sees the whole frame at 224 px, so people under ~150 px tall in a
+1080p frame are missed. With ``tiles=True`` (the default) the detector also runs on overlapping square
+tiles (side ``tile_fraction`` of the short image side, ``tile_overlap`` overlap), each letterboxed to
+224 px, i.e. zoomed in ~1/tile_fraction times; detections from all views are mapped to the image and
+merged by NMS before the landmark passes. ``propagate=True`` additionally re-runs the landmark model
+on the regions of the people found in the previous frame (MediaPipe's own tracking ROI, from the
+auxiliary landmarks 33 and 34), which bridges frames where the detector misses someone; it makes the
+detector stateful (``reset()`` between clips).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bundlebody.errors import BundleBodyError
+from bundlebody.video.detect import Detections
+
+__all__ = [
+    "BLAZEPOSE_TO_COCO17",
+    "BlazePoseDetector",
+    "Person",
+    "Roi",
+    "decode_detections",
+    "pose_detection_anchors",
+    "refine_from_heatmap",
+    "roi_from_alignment",
+    "ssd_anchors",
+    "weighted_nms",
+]
+
+BLAZEPOSE_TO_COCO17: tuple[int, ...] = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
+"""For each COCO-17 keypoint (``COCO17_NAMES`` order), its BlazePose landmark index."""
+
+DETECTOR_SIZE = 224
+LANDMARK_SIZE = 256
+NUM_LANDMARKS = 39  # 33 body + 6 auxiliary
+NUM_BODY_LANDMARKS = 33
+_SCORE_CLIP = 100.0
+_NMS_IOU = 0.3
+_ROI_SCALE = 1.25
+
+
+# --------------------------------------------------------------------------------------------------
+# SSD anchors (SsdAnchorsCalculator, non-multiscale branch)
+
+
+def _anchor_scale(min_scale: float, max_scale: float, index: int, count: int) -> float:
+    if count == 1:
+        return (min_scale + max_scale) * 0.5
+    return min_scale + (max_scale - min_scale) * index / (count - 1.0)
+
+
+def ssd_anchors(
+    *,
+    input_size: tuple[int, int] = (DETECTOR_SIZE, DETECTOR_SIZE),
+    min_scale: float = 0.1484375,
+    max_scale: float = 0.75,
+    strides: tuple[int, ...] = (8, 16, 32, 32, 32),
+    aspect_ratios: tuple[float, ...] = (1.0,),
+    anchor_offset: tuple[float, float] = (0.5, 0.5),
+    interpolated_scale_aspect_ratio: float = 1.0,
+    reduce_boxes_in_lowest_layer: bool = False,
+    fixed_anchor_size: bool = True,
+) -> np.ndarray:
+    """SSD anchors as MediaPipe's ``SsdAnchorsCalculator`` makes them: ``(N, 4)`` float32
+    ``[x_center, y_center, w, h]`` normalised to the input. Defaults: the pose_detection options
+    (N = 2254). Layers with the same stride share one grid, their anchors interleaved per cell."""
+    height, width = input_size
+    num_layers = len(strides)
+    out: list[tuple[float, float, float, float]] = []
+    layer = 0
+    while layer < num_layers:
+        heights: list[float] = []
+        widths: list[float] = []
+        ratios: list[float] = []
+        scales: list[float] = []
+        last = layer
+        while last < num_layers and strides[last] == strides[layer]:
+            scale = _anchor_scale(min_scale, max_scale, last, num_layers)
+            if last == 0 and reduce_boxes_in_lowest_layer:
+                ratios += [1.0, 2.0, 0.5]
+                scales += [0.1, scale, scale]
+            else:
+                for ratio in aspect_ratios:
+                    ratios.append(ratio)
+                    scales.append(scale)
+                if interpolated_scale_aspect_ratio > 0.0:
+                    nxt = 1.0 if last == num_layers - 1 else _anchor_scale(min_scale, max_scale, last + 1, num_layers)
+                    scales.append(math.sqrt(scale * nxt))
+                    ratios.append(interpolated_scale_aspect_ratio)
+            last += 1
+        for ratio, scale in zip(ratios, scales):
+            root = math.sqrt(ratio)
+            heights.append(scale / root)
+            widths.append(scale * root)
+        fh = int(math.ceil(height / strides[layer]))
+        fw = int(math.ceil(width / strides[layer]))
+        for y in range(fh):
+            for x in range(fw):
+                for a in range(len(heights)):
+                    cx = (x + anchor_offset[0]) / fw
+                    cy = (y + anchor_offset[1]) / fh
+                    if fixed_anchor_size:
+                        out.append((cx, cy, 1.0, 1.0))
+                    else:
+                        out.append((cx, cy, widths[a], heights[a]))
+        layer = last
+    return np.asarray(out, dtype=np.float32)
+
+
+_ANCHORS: np.ndarray | None = None
+
+
+def pose_detection_anchors() -> np.ndarray:
+    """The 2254 anchors of ``pose_detection.tflite`` (cached)."""
+    global _ANCHORS
+    if _ANCHORS is None:
+        _ANCHORS = ssd_anchors()
+    return _ANCHORS
+
+
+# --------------------------------------------------------------------------------------------------
+# Detector output decoding and weighted NMS
+
+
+def decode_detections(
+    raw_boxes: np.ndarray, raw_scores: np.ndarray, anchors: np.ndarray, min_score: float, scale: float = DETECTOR_SIZE
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """TensorsToDetectionsCalculator for pose_detection (``reverse_output_order``: x before y).
+
+    Args:
+        raw_boxes: ``(N, 12)`` raw regressions (box cx, cy, w, h, then 4 keypoints x, y).
+        raw_scores: ``(N,)`` or ``(N, 1)`` logits.
+        anchors: ``(N, 4)`` from :func:`ssd_anchors`.
+    Returns:
+        scores ``(M,)``, boxes ``(M, 4)`` ``[xmin, ymin, xmax, ymax]`` and keypoints ``(M, 4, 2)``, in
+        normalised input coordinates, for the anchors with score >= ``min_score``.
+    """
+    raw_boxes = np.asarray(raw_boxes, dtype=np.float32).reshape(anchors.shape[0], -1)
+    logits = np.clip(np.asarray(raw_scores, dtype=np.float64).reshape(-1), -_SCORE_CLIP, _SCORE_CLIP)
+    scores = 1.0 / (1.0 + np.exp(-logits))
+    keep = np.flatnonzero(scores >= min_score)
+    r = raw_boxes[keep]
+    a = anchors[keep]
+    cx = r[:, 0] / scale * a[:, 2] + a[:, 0]
+    cy = r[:, 1] / scale * a[:, 3] + a[:, 1]
+    w = r[:, 2] / scale * a[:, 2]
+    h = r[:, 3] / scale * a[:, 3]
+    boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
+    kp = r[:, 4:12].reshape(-1, 4, 2)
+    kp = kp / scale * a[:, None, 2:4] + a[:, None, 0:2]
+    return scores[keep].astype(np.float32), boxes.astype(np.float32), kp.astype(np.float32)
+
+
+def _iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    x1 = np.maximum(box[0], boxes[:, 0])
+    y1 = np.maximum(box[1], boxes[:, 1])
+    x2 = np.minimum(box[2], boxes[:, 2])
+    y2 = np.minimum(box[3], boxes[:, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    union = area + areas - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def weighted_nms(
+    scores: np.ndarray, boxes: np.ndarray, keypoints: np.ndarray, iou_threshold: float = _NMS_IOU, weighted: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """MediaPipe's NonMaxSuppressionCalculator (IoU, ``WEIGHTED``): take the best remaining detection,
+    gather every remaining one overlapping it by IoU > ``iou_threshold`` (itself included) and output
+    their score-weighted mean box and keypoints with the best score; repeat. ``weighted=False``: plain
+    NMS (the best one kept unchanged)."""
+    order = np.argsort(-scores, kind="stable")
+    remaining = order
+    out_s, out_b, out_k = [], [], []
+    while remaining.size:
+        best = remaining[0]
+        overlap = _iou(boxes[best], boxes[remaining]) > iou_threshold
+        overlap[0] = True
+        group = remaining[overlap]
+        remaining = remaining[~overlap]
+        if weighted:
+            w = scores[group][:, None]
+            total = float(w.sum())
+            out_b.append((boxes[group] * w).sum(0) / total)
+            out_k.append((keypoints[group] * w[:, :, None]).sum(0) / total)
+        else:
+            out_b.append(boxes[best])
+            out_k.append(keypoints[best])
+        out_s.append(scores[best])
+    if not out_s:
+        return np.zeros(0, np.float32), np.zeros((0, 4), np.float32), np.zeros((0,) + keypoints.shape[1:], np.float32)
+    return np.asarray(out_s, np.float32), np.asarray(out_b, np.float32), np.asarray(out_k, np.float32)
+
+
+# --------------------------------------------------------------------------------------------------
+# Regions of interest
+
+
+@dataclass(frozen=True)
+class Roi:
+    """A rotated square in image pixels: centre, side, rotation (radians; 0 = upright)."""
+
+    cx: float
+    cy: float
+    size: float
+    rotation: float
+
+    def matrix(self, out_size: int) -> np.ndarray:
+        """``(2, 3)`` affine map from crop pixels (continuous, ``[0, out_size]``) to image pixels."""
+        c, s = math.cos(self.rotation), math.sin(self.rotation)
+        k = self.size / out_size
+        a = np.array([[c * k, -s * k], [s * k, c * k]])
+        t = np.array([self.cx, self.cy]) - a @ np.array([out_size / 2, out_size / 2])
+        return np.concatenate([a, t[:, None]], axis=1)
+
+    def project(self, xy_norm: np.ndarray) -> np.ndarray:
+        """Points normalised to the crop (``[0, 1]``) -> image pixels (LandmarkProjectionCalculator)."""
+        c, s = math.cos(self.rotation), math.sin(self.rotation)
+        x = (xy_norm[..., 0] - 0.5) * self.size
+        y = (xy_norm[..., 1] - 0.5) * self.size
+        return np.stack([self.cx + c * x - s * y, self.cy + s * x + c * y], axis=-1)
+
+
+def _normalize_radians(angle: float) -> float:
+    return angle - 2 * math.pi * math.floor((angle + math.pi) / (2 * math.pi))
+
+
+def roi_from_alignment(center: np.ndarray, scale_point: np.ndarray, scale: float = _ROI_SCALE) -> Roi:
+    """AlignmentPointsRectsCalculator (target angle 90deg) + RectTransformationCalculator(``scale``,
+    ``square_long``), in pixels: centre ``center``, side ``2 * |scale_point - center| * scale``."""
+    x0, y0 = float(center[0]), float(center[1])
+    x1, y1 = float(scale_point[0]), float(scale_point[1])
+    size = 2.0 * math.hypot(x1 - x0, y1 - y0) * scale
+    rotation = _normalize_radians(math.pi / 2 - math.atan2(-(y1 - y0), x1 - x0))
+    return Roi(x0, y0, size, rotation)
+
+
+# --------------------------------------------------------------------------------------------------
+# Landmark post-processing
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -80.0, 80.0)))
+
+
+def refine_from_heatmap(
+    xy: np.ndarray, heatmap: np.ndarray, kernel_size: int = 7, min_confidence: float = 0.5
+) -> np.ndarray:
+    """RefineLandmarksFromHeatmapCalculator: ``xy (L, 2)`` normalised to the crop, ``heatmap (h, w, L)``
+    raw logits -> refined ``xy``: the sigmoid-weighted mean cell (``col / w``, ``row / h``, as MediaPipe)
+    in a ``kernel_size`` window around each landmark, where the window's max sigmoid >= ``min_confidence``."""
+    hm_h, hm_w, _ = heatmap.shape
+    out = np.array(xy, dtype=np.float32, copy=True)
+    offset = (kernel_size - 1) // 2
+    for i in range(out.shape[0]):
+        col = int(out[i, 0] * hm_w)
+        row = int(out[i, 1] * hm_h)
+        if not (0 <= col < hm_w and 0 <= row < hm_h):
+            continue
+        r0, r1 = max(0, row - offset), min(hm_h, row + offset + 1)
+        c0, c1 = max(0, col - offset), min(hm_w, col + offset + 1)
+        conf = _sigmoid(heatmap[r0:r1, c0:c1, i].astype(np.float64))
+        total = conf.sum()
+        if total > 0 and conf.max() >= min_confidence:
+            rows, cols = np.mgrid[r0:r1, c0:c1]
+            out[i, 0] = (cols * conf).sum() / hm_w / total
+            out[i, 1] = (rows * conf).sum() / hm_h / total
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Person:
+    """One BlazePose result in image pixels.
+
+    Attributes:
+        landmarks: ``(39, 5)`` ``[x, y, z, visibility, presence]``; x, y in pixels, z in pixels
+            (relative depth scaled like x); rows 33..38 are the auxiliary landmarks.
+        score: detector score times the pose-presence flag.
+        presence: the landmark model's pose-presence flag.
+        roi: the crop the landmarks were computed in.
+        world: ``(39, 3)`` metric 3D landmarks (hip-centred, metres), as the model gives them.
+    """
+
+    landmarks: np.ndarray
+    score: float
+    presence: float
+    roi: Roi
+    world: np.ndarray = field(repr=False)
+
+    def coco17(self) -> np.ndarray:
+        """``(17, 3)`` COCO-17 ``[x, y, visibility]``."""
+        lm = self.landmarks[list(BLAZEPOSE_TO_COCO17)]
+        return np.concatenate([lm[:, :2], lm[:, 3:4]], axis=1).astype(np.float32)
+
+    def box(self, width: int, height: int) -> np.ndarray:
+        """``(5,)`` ``[x1, y1, x2, y2, score]`` spanning the 33 body landmarks, clipped to the image."""
+        xy = self.landmarks[:NUM_BODY_LANDMARKS, :2]
+        x1, y1 = np.clip(xy.min(0), 0, [width, height])
+        x2, y2 = np.clip(xy.max(0), 0, [width, height])
+        return np.array([x1, y1, x2, y2, self.score], np.float32)
+
+    def aux_roi(self) -> Roi:
+        """MediaPipe's ROI for the next frame (PoseLandmarksToRoi: auxiliary landmarks 33 -> 34)."""
+        return roi_from_alignment(self.landmarks[33, :2], self.landmarks[34, :2])
+
+
+# --------------------------------------------------------------------------------------------------
+# The detector
+
+
+def _interpreter(path: Path, threads: int):
+    try:
+        from ai_edge_litert.interpreter import Interpreter
+    except ImportError:
+        raise BundleBodyError(
+            "the LiteRT runtime is not installed: pip install ai-edge-litert==2.3.0", where="BlazePose"
+        ) from None
+    try:
+        interpreter = Interpreter(model_path=str(path), num_threads=max(1, int(threads)))
+        interpreter.allocate_tensors()
+    except Exception as e:  # noqa: BLE001 - LiteRT raises ValueError/RuntimeError of its own
+        raise BundleBodyError(f"LiteRT cannot load the model: {e}", where=str(path)) from None
+    return interpreter
+
+
+@dataclass(frozen=True)
+class _View:
+    """A detector view: the image rectangle ``(x0, y0, x0 + w, y0 + h)`` letterboxed into 224 x 224."""
+
+    x0: float
+    y0: float
+    w: float
+    h: float
+
+
+def tile_views(width: int, height: int, fraction: float, overlap: float) -> list[_View]:
+    """Overlapping square tiles of side ``fraction * min(width, height)`` covering the image."""
+    side = max(1.0, fraction * min(width, height))
+    step = side * (1.0 - overlap)
+
+    def starts(length: float) -> list[float]:
+        if side >= length:
+            return [0.0]
+        n = int(math.ceil((length - side) / step)) + 1
+        return [float(v) for v in np.linspace(0.0, length - side, n)]
+
+    return [_View(x, y, min(side, width), min(side, height)) for y in starts(height) for x in starts(width)]
+
+
+class BlazePoseDetector:
+    """Multi-person BlazePose on LiteRT (see the module docstring); a :class:`~bundlebody.video.detect.Detector`.
+
+    Args:
+        min_detection_score: detector score threshold (MediaPipe's ``min_detection_confidence``, 0.5).
+        min_presence: pose-presence threshold of the landmark model (0.5).
+        tiles: also run the detector on overlapping tiles (small people).
+        tile_fraction: tile side as a fraction of the short image side.
+        tile_overlap: overlap of neighbouring tiles (fraction of the tile side).
+        propagate: also re-run the landmark model on the previous frame's people (stateful).
+        max_people: keep at most this many people (highest scores), None = all.
+        refine: refine landmarks with the heatmap (MediaPipe does).
+        threads: LiteRT threads per model.
+        model_files: ``{"detector": path, "landmarks": path}``; default: :func:`blazepose_model_files`.
+    """
+
+    name = "blazepose"
+
+    def __init__(
+        self,
+        *,
+        min_detection_score: float = 0.5,
+        min_presence: float = 0.5,
+        tiles: bool = True,
+        tile_fraction: float = 0.6,
+        tile_overlap: float = 0.25,
+        propagate: bool = False,
+        max_people: int | None = None,
+        refine: bool = True,
+        threads: int = 1,
+        model_files: dict[str, str | os.PathLike[str]] | None = None,
+    ) -> None:
+        if not 0.0 < tile_fraction <= 1.0:
+            raise BundleBodyError(f"tile_fraction must be in (0, 1], got {tile_fraction}", where="BlazePose")
+        if not 0.0 <= tile_overlap < 1.0:
+            raise BundleBodyError(f"tile_overlap must be in [0, 1), got {tile_overlap}", where="BlazePose")
+        if model_files is None:
+            from bundlebody.video.models import blazepose_model_files
+
+            model_files = blazepose_model_files()
+        self.min_detection_score = float(min_detection_score)
+        self.min_presence = float(min_presence)
+        self.tiles = bool(tiles)
+        self.tile_fraction = float(tile_fraction)
+        self.tile_overlap = float(tile_overlap)
+        self.propagate = bool(propagate)
+        self.max_people = max_people
+        self.refine = bool(refine)
+        self._detector = _interpreter(Path(model_files["detector"]), threads)
+        self._landmarks = _interpreter(Path(model_files["landmarks"]), threads)
+        self._det_in = self._detector.get_input_details()[0]["index"]
+        outs = {d["name"]: d for d in self._detector.get_output_details()}
+        by_shape = {tuple(d["shape"][-1:]): d["index"] for d in outs.values()}
+        self._det_boxes, self._det_scores = by_shape[(12,)], by_shape[(1,)]
+        self._lm_in = self._landmarks.get_input_details()[0]["index"]
+        self._lm_out = self._landmark_outputs()
+        self._previous: list[Person] = []
+        self.stats = {"detector_runs": 0, "landmark_runs": 0}
+
+    def _landmark_outputs(self) -> dict[str, int]:
+        found: dict[str, int] = {}
+        for d in self._landmarks.get_output_details():
+            shape = tuple(int(v) for v in d["shape"])
+            if shape == (1, NUM_LANDMARKS * 5):
+                found["landmarks"] = d["index"]
+            elif shape == (1, 1):
+                found["flag"] = d["index"]
+            elif len(shape) == 4 and shape[-1] == NUM_LANDMARKS:
+                found["heatmap"] = d["index"]
+            elif shape == (1, NUM_LANDMARKS * 3):
+                found["world"] = d["index"]
+        missing = {"landmarks", "flag", "heatmap", "world"} - set(found)
+        if missing:
+            raise BundleBodyError(f"unexpected landmark model outputs (missing {sorted(missing)})", where="BlazePose")
+        return found
+
+    def reset(self) -> None:
+        self._previous = []
+
+    # ---------------------------------------------------------------------------------- detector
+
+    def _run_detector(self, image, view: _View) -> tuple[np.ndarray, np.ndarray]:
+        """Detections in one view -> (scores (M,), keypoints (M, 4, 2) px, boxes (M, 4) px)."""
+        from PIL import Image
+
+        scale = DETECTOR_SIZE / max(view.w, view.h)
+        nw = max(1, int(round(view.w * scale)))
+        nh = max(1, int(round(view.h * scale)))
+        box = (view.x0, view.y0, view.x0 + view.w, view.y0 + view.h)
+        content = image.resize((nw, nh), Image.Resampling.BILINEAR, box=box)
+        canvas = Image.new("RGB", (DETECTOR_SIZE, DETECTOR_SIZE))
+        pad_x, pad_y = (DETECTOR_SIZE - nw) // 2, (DETECTOR_SIZE - nh) // 2
+        canvas.paste(content, (pad_x, pad_y))
+        tensor = np.asarray(canvas, dtype=np.float32)[None] / 127.5 - 1.0
+        self._detector.set_tensor(self._det_in, tensor)
+        self._detector.invoke()
+        self.stats["detector_runs"] += 1
+        raw_boxes = self._detector.get_tensor(self._det_boxes)[0]
+        raw_scores = self._detector.get_tensor(self._det_scores)[0]
+        scores, boxes, kps = decode_detections(raw_boxes, raw_scores, pose_detection_anchors(), self.min_detection_score)
+        scores, boxes, kps = weighted_nms(scores, boxes, kps)
+        sx, sy = nw / view.w, nh / view.h
+
+        def to_px(x, y):
+            return view.x0 + (x * DETECTOR_SIZE - pad_x) / sx, view.y0 + (y * DETECTOR_SIZE - pad_y) / sy
+
+        kx, ky = to_px(kps[..., 0], kps[..., 1])
+        bx1, by1 = to_px(boxes[:, 0], boxes[:, 1])
+        bx2, by2 = to_px(boxes[:, 2], boxes[:, 3])
+        return scores, np.stack([bx1, by1, bx2, by2], 1), np.stack([kx, ky], -1)
+
+    def views(self, width: int, height: int) -> list[_View]:
+        """The full frame, plus the tiles when ``tiles`` is on."""
+        views = [_View(0.0, 0.0, float(width), float(height))]
+        if self.tiles:
+            tiles = tile_views(width, height, self.tile_fraction, self.tile_overlap)
+            if len(tiles) > 1:
+                views += tiles
+        return views
+
+    def detect_rois(self, frame: np.ndarray) -> list[tuple[float, Roi]]:
+        """Detector pass(es) over the views -> ``(score, roi)`` per person candidate."""
+        from PIL import Image
+
+        height, width = frame.shape[:2]
+        image = Image.fromarray(frame)
+        all_s, all_b, all_k = [], [], []
+        for view in self.views(width, height):
+            s, b, k = self._run_detector(image, view)
+            all_s.append(s), all_b.append(b), all_k.append(k)
+        scores = np.concatenate(all_s)
+        if scores.size == 0:
+            return []
+        scores, _, kps = weighted_nms(scores, np.concatenate(all_b), np.concatenate(all_k), weighted=False)
+        return [(float(s), roi_from_alignment(k[0], k[1])) for s, k in zip(scores, kps)]
+
+    # ---------------------------------------------------------------------------------- landmarks
+
+    def _crop(self, image, roi: Roi, cache: dict):
+        from PIL import Image
+
+        factor = max(1, int(roi.size // (2 * LANDMARK_SIZE)))  # box-filter big crops first (no aliasing)
+        if factor not in cache:
+            cache[factor] = image if factor == 1 else image.reduce(factor)
+        source = cache[factor]
+        m = roi.matrix(LANDMARK_SIZE) / factor
+        data = (m[0, 0], m[0, 1], m[0, 2] - 0.0, m[1, 0], m[1, 1], m[1, 2])
+        return source.transform((LANDMARK_SIZE, LANDMARK_SIZE), Image.Transform.AFFINE, data, Image.Resampling.BILINEAR)
+
+    def landmarks_in(self, image, roi: Roi, score: float, cache: dict | None = None) -> Person | None:
+        """Run the landmark model in ``roi`` (on a PIL image); None when the pose flag is below threshold."""
+        if not (roi.size > 4 and math.isfinite(roi.size) and math.isfinite(roi.cx) and math.isfinite(roi.cy)):
+            return None
+        crop = self._crop(image, roi, {} if cache is None else cache)
+        tensor = np.asarray(crop, dtype=np.float32)[None] / 255.0
+        self._landmarks.set_tensor(self._lm_in, tensor)
+        self._landmarks.invoke()
+        self.stats["landmark_runs"] += 1
+        flag = float(np.asarray(self._landmarks.get_tensor(self._lm_out["flag"])).reshape(-1)[0])
+        if flag < self.min_presence:
+            return None
+        raw = np.asarray(self._landmarks.get_tensor(self._lm_out["landmarks"]), np.float32).reshape(NUM_LANDMARKS, 5)
+        xy = raw[:, :2] / LANDMARK_SIZE
+        if self.refine:
+            heatmap = np.asarray(self._landmarks.get_tensor(self._lm_out["heatmap"]), np.float32)[0]
+            xy = refine_from_heatmap(xy, heatmap)
+        out = np.empty((NUM_LANDMARKS, 5), np.float32)
+        out[:, :2] = roi.project(xy)
+        out[:, 2] = raw[:, 2] / LANDMARK_SIZE * roi.size
+        out[:, 3] = _sigmoid(raw[:, 3])
+        out[:, 4] = _sigmoid(raw[:, 4])
+        world = np.asarray(self._landmarks.get_tensor(self._lm_out["world"]), np.float32).reshape(NUM_LANDMARKS, 3)
+        return Person(out, float(score) * flag, flag, roi, world)
+
+    # ---------------------------------------------------------------------------------- per frame
+
+    def detect_people(self, frame: np.ndarray) -> list[Person]:
+        """All people in one RGB frame, best score first, duplicates removed."""
+        from PIL import Image
+
+        frame = np.ascontiguousarray(frame)
+        if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+            raise BundleBodyError(
+                f"frames must be (H, W, 3) uint8 RGB arrays, got {frame.shape} {frame.dtype}", where="BlazePose"
+            )
+        image = Image.fromarray(frame)
+        cache: dict = {}
+        candidates = self.detect_rois(frame)
+        if self.propagate:
+            candidates += [(p.score, p.aux_roi()) for p in self._previous]
+        people = [p for score, roi in candidates if (p := self.landmarks_in(image, roi, score, cache)) is not None]
+        people = _dedupe(people, frame.shape[1], frame.shape[0])
+        if self.max_people is not None:
+            people = people[: int(self.max_people)]
+        self._previous = people
+        return people
+
+    def detect(self, frame: np.ndarray | None, index: int = 0) -> Detections:
+        if frame is None:
+            raise BundleBodyError("BlazePose needs the frame's pixels", where=f"frame {index}")
+        height, width = frame.shape[:2]
+        people = self.detect_people(frame)
+        if not people:
+            return Detections.empty()
+        return Detections(
+            np.stack([p.box(width, height) for p in people]), np.stack([p.coco17() for p in people])
+        )
+
+
+def _dedupe(
+    people: list[Person],
+    width: int,
+    height: int,
+    keypoint_threshold: float = 0.1,
+    iou_threshold: float = 0.5,
+    inside_threshold: float = 0.8,
+) -> list[Person]:
+    """Drop a person that duplicates a better-scoring one: its COCO-17 keypoints lie, on average, within
+    ``keypoint_threshold`` x its size of the other's, or its box overlaps the other's by IoU >
+    ``iou_threshold``, or more than ``inside_threshold`` of its box lies inside the other's. (The box
+    rules also drop a real person mostly hidden behind another one.)"""
+    people = sorted(people, key=lambda p: -p.score)
+    kept: list[Person] = []
+    boxes: list[np.ndarray] = []
+    for p in people:
+        kp = p.coco17()[:, :2]
+        size = max(float(np.ptp(kp[:, 0])), float(np.ptp(kp[:, 1])), 1.0)
+        box = p.box(width, height)[:4]
+        if kept:
+            others = np.asarray(boxes)
+            inter = np.clip(np.minimum(box[2], others[:, 2]) - np.maximum(box[0], others[:, 0]), 0, None) * np.clip(
+                np.minimum(box[3], others[:, 3]) - np.maximum(box[1], others[:, 1]), 0, None
+            )
+            area = max(float((box[2] - box[0]) * (box[3] - box[1])), 1e-6)
+            if float(_iou(box, others).max()) > iou_threshold or float(inter.max()) / area > inside_threshold:
+                continue
+        if any(float(np.linalg.norm(kp - q.coco17()[:, :2], axis=1).mean()) < keypoint_threshold * size for q in kept):
+            continue
+        kept.append(p)
+        boxes.append(box)
+    return kept
