@@ -144,3 +144,16 @@ def test_wrong_keypoint_count_names_the_file(tmp_path):
     bad.write_text(json.dumps([{"image_id": 0, "category_id": 1, "keypoints": [1.0] * 54, "score": 1.0}]))
     result = runner.invoke(app, ["fit", str(bad), "--out", str(tmp_path / "o")])
     assert result.exit_code != 0 and "bad.json" in result.output
+
+
+def test_fit_kinetics_preset_uses_every_detection(clip, tmp_path):
+    inp = _coco_results(clip, tmp_path / "kp.json", extra_person=True)
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--preset", "kinetics", "--max-iters", "15", "--quiet"])
+    assert result.exit_code == 0, result.output
+    fits = read_fits(out / "fits.npz")
+    # the bystander is a scaled-down copy: every frame must stay matched to the real person
+    matched = np.abs(fits["observed2d"][..., :2] - clip.keypoints_2d.numpy()).mean((-1, -2))
+    assert matched.max() < 1e-3
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["preset"] == "kinetics" and summary["settings"]["energy"]["tau_R"] == 50.0
