@@ -149,11 +149,16 @@ def test_wrong_keypoint_count_names_the_file(tmp_path):
 def test_fit_kinetics_preset_uses_every_detection(clip, tmp_path):
     inp = _coco_results(clip, tmp_path / "kp.json", extra_person=True)
     out = tmp_path / "out"
-    result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--preset", "kinetics", "--max-iters", "15", "--quiet"])
+    # the robust energy needs a per-frame initialisation near the person (the paper's HMR): give it one
+    init = tmp_path / "init.npz"
+    np.savez(init, shape=clip.init.shape.numpy(), pose=clip.init.pose.numpy(), camera=clip.init.camera.numpy())
+    result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--preset", "kinetics", "--max-iters", "15",
+                                 "--init", f"file:{init}", "--quiet"])  # fmt: skip
     assert result.exit_code == 0, result.output
     fits = read_fits(out / "fits.npz")
     # the bystander is a scaled-down copy: every frame must stay matched to the real person
-    matched = np.abs(fits["observed2d"][..., :2] - clip.keypoints_2d.numpy()).mean((-1, -2))
+    seen = clip.confidences.numpy() > 0
+    matched = np.abs(fits["observed2d"][..., :2] - clip.keypoints_2d.numpy())[seen]
     assert matched.max() < 1e-3
     summary = json.loads((out / "summary.json").read_text())
     assert summary["preset"] == "kinetics" and summary["settings"]["energy"]["tau_R"] == 50.0

@@ -337,7 +337,7 @@ def test_kinetics_energy_truncation_hinge_and_camera_cap(anny32, small_clip) -> 
     # the hinge: the untruncated E_R is the hinge reprojection energy
     X = rig_keypoints(_rig(problem, params.shape), params.pose)
     x = weak_perspective_project(X, params.camera)
-    hinge = terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, 1.0, Robust(w.huber_2d, 5.0))
+    hinge = terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, 1.0, Robust(w.hinge_huber_px, 5.0))
     torch.testing.assert_close(e.reprojection_untruncated, hinge, rtol=1e-12, atol=0)
     # E_I is truncated per frame as well, at a level independent of the frame's own parameters
     e_i = terms.initialisation_energy(X, problem.keypoints_3d_init, params.shape, problem.init.shape,

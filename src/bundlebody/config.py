@@ -35,6 +35,9 @@ class EnergyWeights:
         huber_shape: Huber threshold for the shape residual, unconstrained units.
         reprojection: ``"huber"`` (paper §3) or ``"hinge"`` (paper §4: zero below ``hinge_px``, then L1-like).
         hinge_px: the hinge's dead zone, reference px.
+        hinge_huber_px: the hinge's quadratic corner after the dead zone, reference px; beyond it the hinge is
+            L1 (the paper: "0 below 5 pixels, and behaves like the Huber loss (i.e. L1 error) otherwise"), so a
+            frame's hinge error is in pixels and tau_R = 50 reads as "50 pixels total error".
         camera_translation_cap: robust variant: cap on the camera-translation change penalty, as a
             fraction of the image width (paper §4: 0.1), or None.
         penalise_camera_scale: False in the robust variant (paper §4: "we do not penalise camera scaling").
@@ -57,6 +60,7 @@ class EnergyWeights:
     huber_shape: float = 1.0
     reprojection: str = "huber"
     hinge_px: float = 5.0
+    hinge_huber_px: float = 1.0
     camera_translation_cap: float | None = None
     penalise_camera_scale: bool = True
     use_reprojection: bool = True

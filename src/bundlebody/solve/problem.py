@@ -93,9 +93,9 @@ class Problem:
 
     def robust_functions(self) -> dict[str, Robust]:
         w = self.weights
-        dead = w.hinge_px if w.reprojection == "hinge" else 0.0
+        hinge = w.reprojection == "hinge"
         return {
-            "2d": Robust(w.huber_2d, dead),
+            "2d": Robust(w.hinge_huber_px, w.hinge_px) if hinge else Robust(w.huber_2d),
             "2d_temporal": Robust(w.huber_2d),
             "3d": Robust(w.huber_3d),
             "camera": Robust(w.huber_camera),
