@@ -127,7 +127,7 @@ def test_fit_init_from_file_round_trips(clip, tmp_path):
         (["fit", "{kp}", "--out", "o", "--preset", "nope"], "--preset"),
         (["fit", "{kp}", "--out", "o", "--terms", "RX"], "--terms"),
         (["fit", "{kp}", "--out", "o", "--init", "file:NOPE.npz"], "NOPE.npz"),
-        (["fit", "{kp}", "--out", "o", "--init", "lifter"], "--init"),
+        (["fit", "{kp}", "--out", "o", "--init", "nonsense"], "--init"),
     ],
 )
 def test_bad_input_gives_a_one_line_error(clip, tmp_path, args, message):

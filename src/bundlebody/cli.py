@@ -138,22 +138,66 @@ def doctor() -> None:
 
 @app.command()
 def fit(
-    input: Path = typer.Argument(..., help="2D keypoints: COCO results JSON, OpenPose JSON folder, or bundlebody npz/JSON."),
-    out: Path = typer.Option(..., "--out", help="Output folder (fits.npz, summary.json)."),
+    input: Path = typer.Argument(..., help="A video file, or 2D keypoints: COCO results JSON, OpenPose JSON folder, bundlebody npz/JSON."),
+    out: Path = typer.Option(..., "--out", help="Output folder (fits.npz, summary.json; for a video also tracks/, overlay.mp4, ...)."),
     solver: str = typer.Option("lm", help="lm | lbfgs | none (none writes the initialisation unchanged)."),
-    preset: str = typer.Option("h36m", help="Energy weights from the paper's table: h36m | kinetics."),
+    preset: Optional[str] = typer.Option(None, help="Energy weights from the paper's table: h36m | kinetics (default: h36m for keypoint files, kinetics for videos)."),
     terms: str = typer.Option("R,P,T", help="Energy terms to use: R (reprojection), P (prior), T (temporal)."),
-    init: str = typer.Option("rest", help="rest | file:PATH (npz with shape, pose, camera) | lifter."),
+    init: str = typer.Option("lifter", help="lifter (the shipped per-frame network) | rest | file:PATH (npz with shape, pose, camera)."),
     max_iters: Optional[int] = typer.Option(None, "--max-iters", help="Iteration cap."),
     config: Optional[Path] = typer.Option(None, help="TOML file with [energy] and [solver] overrides."),
     prior: Optional[Path] = typer.Option(None, help="Pose prior npz (default: the shipped CMU prior)."),
+    detections: Optional[Path] = typer.Option(None, help="Video input: reuse a detections file from `bundlebody detect` instead of detecting."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
-    """Fit the body model to one person's 2D keypoints over a whole clip (the highest-scoring person per frame)."""
+    """Fit the body model over a whole clip: a video (every tracked person) or one person's 2D keypoints
+    (the highest-scoring person per frame)."""
     try:
-        _fit(input, out, solver, preset, terms, init, max_iters, config, prior, quiet)
+        from bundlebody.fit_video import is_video
+
+        if is_video(input):
+            _fit_video(input, out, preset or "kinetics", terms, max_iters, config, prior, detections, quiet)
+        else:
+            _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet)
     except BundleBodyError as error:
         _fail(error)
+
+
+def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, quiet) -> None:
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from bundlebody.config import SolverConfig, load_settings, preset
+    from bundlebody.fit_video import fit_video
+    from bundlebody.prior.gmm import GaussianMixture
+
+    if not video.exists():
+        raise BundleBodyError("video not found", where=str(video))
+    weights = preset(preset_name).with_terms(terms)
+    solver_config = SolverConfig()
+    if config is not None:
+        weights, solver_config = load_settings(config, weights, solver_config)
+    if max_iters is not None:
+        solver_config = replace(solver_config, max_iterations=max_iters)
+    body = load_body(quiet)
+    prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    bars: dict = {}
+
+    def status(stage: str, done: int, total: int) -> None:
+        if quiet:
+            return
+        if stage not in bars:
+            bars[stage] = tqdm(total=total or None, desc=stage, unit="frame" if stage != "fit" else "track", leave=True)
+        bar = bars[stage]
+        bar.update(done - bar.n)
+
+    summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, status=status)
+    for bar in bars.values():
+        bar.close()
+    if not quiet:
+        typer.echo(f"{summary['frames']} frames, {len(summary['tracks'])} track(s); wrote {out / 'summary.json'}, "
+                   f"{out / 'overlay.mp4'}, {out / 'contact_sheet.png'}")  # fmt: skip
 
 
 def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet) -> None:
@@ -225,7 +269,9 @@ def _initialisation(init: str, body, keypoints):
     if init.startswith("file:"):
         return _read_init_file(Path(init[5:]), body, keypoints.shape[0])
     if init == "lifter":
-        raise BundleBodyError("the per-frame lifter is not shipped in this version yet; use --init rest or file:PATH", where="--init")
+        from bundlebody.init.lifter import lifter_initialisation
+
+        return lifter_initialisation(body, keypoints)
     raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
 
 
@@ -414,6 +460,83 @@ def report(
 
 # ---------------------------------------------------------------------------------------- end view / report
 
+
+# ------------------------------------------------------------------------------------------------ detect
+# `bundlebody detect`: everything lives in bundlebody.video; this block only parses options and reports.
+
+
+@app.command()
+def detect(
+    video: Path = typer.Argument(..., help="A video file (anything FFmpeg reads: mp4, avi, mkv, webm...)."),
+    out: Path = typer.Option(..., "--out", help="Detections file: .npz or .json (bundlebody's keypoint format)."),
+    backend: str = typer.Option("blazepose", "--backend", help="blazepose (MediaPipe BlazePose, Apache-2.0, multi-person)."),
+    start: int = typer.Option(0, "--start", help="First frame (0-based)."),
+    stop: Optional[int] = typer.Option(None, "--stop", help="Stop before this frame (default: the end)."),
+    tiles: str = typer.Option("default", "--tiles", help="Detector tiles for small people: default (0.6) | small (0.6,0.35) | none | comma-separated fractions of the short side."),
+    propagate: bool = typer.Option(False, "--propagate", help="Also re-run the landmark model where people were in the previous frame."),
+    min_score: float = typer.Option(0.5, "--min-score", help="Detector score threshold."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
+) -> None:
+    """Detect people's 2D COCO-17 keypoints in every frame of a video and write them once, for `bundlebody fit`."""
+    try:
+        _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet)
+    except BundleBodyError as error:
+        _fail(error)
+
+
+def _detect_tiles(tiles: str):
+    from bundlebody.video.blazepose import DEFAULT_TILES, SMALL_PEOPLE_TILES
+
+    named = {"default": DEFAULT_TILES, "small": SMALL_PEOPLE_TILES, "none": ()}
+    if tiles in named:
+        return named[tiles]
+    try:
+        return tuple(float(v) for v in tiles.split(",") if v.strip())
+    except ValueError:
+        raise BundleBodyError(f"expected default | small | none | fractions like 0.6,0.35, got {tiles!r}", where="--tiles") from None
+
+
+def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet) -> None:
+    import time as _time
+
+    from tqdm import tqdm
+
+    from bundlebody.video.decode import probe
+    from bundlebody.video.detect import detect_video, make_detector, write_detections
+
+    if out.suffix.lower() not in (".npz", ".json"):
+        raise BundleBodyError("the detections file must end in .npz or .json", where=str(out))
+    if backend != "blazepose":
+        raise BundleBodyError(f"unknown backend {backend!r} (have: blazepose)", where="--backend")
+    info = probe(video)
+    detector = make_detector(backend, tiles=_detect_tiles(tiles), propagate=propagate, min_detection_score=min_score)
+    total = info.estimated_frames
+    if total is not None:
+        total = max(0, (min(total, stop) if stop is not None else total) - start)
+    bar = tqdm(total=total, desc="detecting", unit="frame", disable=quiet)
+    found = [0]
+
+    def progress(index, detections) -> None:
+        found[0] += len(detections)
+        bar.update(1)
+        bar.set_postfix(people=len(detections))
+
+    began = _time.perf_counter()
+    sequence = detect_video(video, detector, start=start, stop=stop, progress=progress)
+    bar.close()
+    path = write_detections(out, sequence)
+    if not quiet:
+        frames = sequence.num_frames
+        typer.echo(
+            f"{frames} frames ({info.width} x {info.height}, {info.fps or 0:g} fps), {found[0] / max(frames, 1):.2f} people/frame, "
+            f"{1000 * (_time.perf_counter() - began) / max(frames, 1):.0f} ms/frame; wrote {path}"
+        )
+
+
+from bundlebody.cli_train import init_app, prior_app  # noqa: E402  (training sub-commands)
+
+app.add_typer(prior_app, name="prior")
+app.add_typer(init_app, name="init")
 
 benchmark_app = typer.Typer(help="Accuracy benchmarks on free real motion (the paper's Table 1 ablation).", no_args_is_help=True)
 app.add_typer(benchmark_app, name="benchmark")

@@ -69,8 +69,9 @@ def prior_fit(
         from bundlebody.prior.fit import build_priors, plot_samples
         from bundlebody.prior.gmm import GaussianMixture
 
+        mocap_dir = _mocap(mocap)
         body = AnnyBody(dtype=torch.float64)
-        summary = build_priors(_mocap(mocap), out, body=body, use_cache=not no_cache)
+        summary = build_priors(mocap_dir, out, body=body, use_cache=not no_cache)
         plot_samples(GaussianMixture.load(Path(out) / "pose_prior_cmu.npz"), body, plot)
     except BundleBodyError as error:
         _fail(error)
@@ -95,8 +96,8 @@ def init_train(
     cfg = TrainConfig(threads=threads)
     changes = {k: v for k, v in (("steps", steps), ("batch", batch), ("seed", seed)) if v is not None}
     cfg = replace(cfg, **changes)
-    flags = " ".join(f"--{k} {v}" for k, v in changes.items())
-    command = "bundlebody init train" + (f" {flags}" if flags else "") + (f" --threads {threads}" if threads != 1 else "")
+    flags = "".join(f" --{k} {v}" for k, v in changes.items()) + (f" --threads {threads}" if threads != 1 else "")
+    command = f"bundlebody init train{flags} (or: python -m bundlebody.cli_train init train{flags})"
     try:
         summary = train_lifter(_mocap(mocap), out, cfg, progress=lambda m: typer.echo(m), command=command)
     except BundleBodyError as error:

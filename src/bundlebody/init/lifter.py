@@ -289,7 +289,8 @@ _MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0]))
 def mirror_rotations(R: torch.Tensor) -> torch.Tensor:
     """``(..., B, 3, 3)`` rotations of a pose -> those of its mirror image (x -> -x, left/right bones swapped).
 
-    Anny's skeleton is left/right symmetric about model X = 0 (camera x = 0), so mirroring is exact:
+    Anny's skeleton is left/right symmetric about model X = 0 (camera x = 0) to a fraction of a millimetre
+    (keypoints of a mirrored pose match the mirrored keypoints within ~0.2 mm), so
     ``D' = S D S`` with ``S = diag(-1, 1, 1)`` (a rotation vector ``(x, y, z)`` becomes ``(x, -y, -z)``).
     """
     S = _MIRROR.to(R.dtype)

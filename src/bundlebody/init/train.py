@@ -7,7 +7,7 @@ deterministic):
   and the same fixed split: only ``not is_held_out`` sequences are used for training), restricted to the
   licence-clean CMU sources + AIST++ (``CMU_SOURCES``; no HDM05, so the weights stay under the CMU terms
   + CC BY 4.0) and to valid, well-retargeted frames (``pose_vectors``' rule). Every frame is also used
-  mirrored (Anny's skeleton is exactly symmetric). Each arm and leg chain is taken from another random
+  mirrored (Anny's skeleton is symmetric to a fraction of a millimetre). Each arm and leg chain is taken from another random
   frame with probability ``limb_mix`` (new combinations of limb poses), and non-root bones get a small
   random rotation (``pose_jitter``). The long ``cmu_daz_retargeted`` sequences are retargeted whole for
   training (``TRAIN_SETTINGS``; the prior keeps their first 150 frames). Each sample's body is its own sequence's retargeted shape (probability
@@ -90,7 +90,7 @@ class TrainConfig:
     """Everything that decides the shipped weights (written into the provenance)."""
 
     seed: int = 0
-    steps: int = 5000
+    steps: int = 7000
     batch: int = 512
     lr: float = 1e-3
     lr_final: float = 2e-5

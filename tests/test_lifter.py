@@ -1,0 +1,178 @@
+"""The lifter (bundlebody.init): shipped weights, inference, box normalisation, and its training pieces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bundlebody.body.anny import ANNY_OPTIMISED_BONES
+from bundlebody.body.model import COCO17_FLIP
+from bundlebody.body.rig import rig_keypoints
+from bundlebody.body.rotations import rotmat_to_rotvec, rotvec_to_rotmat
+from bundlebody.errors import BundleBodyError
+from bundlebody.eval.metrics import pa_mpjpe
+from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence
+from bundlebody.fitting import rest_initialisation
+from bundlebody.init.lifter import box_normalise, default_lifter_path, flip_features, load_lifter, mirror_rotations
+
+B = len(ANNY_OPTIMISED_BONES)
+
+
+@pytest.fixture(scope="module")
+def clip(anny64):
+    g = torch.Generator().manual_seed(3)
+    poses = smooth_pose_sequence(40, B, g)
+    return make_clip(anny64, poses, seed=5)
+
+
+def _keypoints(clip) -> torch.Tensor:
+    return torch.cat([clip.keypoints_2d, clip.confidences[..., None]], -1)
+
+
+def _errors(body, params, truth):
+    """Root-centred COCO-17 MPJPE and PA-MPJPE (mm) of ``params`` against ``truth (T, 17, 3)``."""
+    rig = body.keypoint_rig(params.shape.to(torch.float64), "coco17", shape_derivatives=False).to(torch.float64)
+    X = rig_keypoints(rig, params.pose.to(torch.float64))
+    mid = lambda P: 0.5 * (P[:, 11:12] + P[:, 12:13])  # noqa: E731  (mid-hip)
+    mpjpe = 1000 * float(((X - mid(X)) - (truth - mid(truth))).norm(dim=-1).mean())
+    pa = 1000 * float(np.mean(pa_mpjpe(X.numpy(), truth.numpy())))
+    return mpjpe, pa
+
+
+def test_shipped_weights_load_and_predict(anny64, clip):
+    path = default_lifter_path()
+    assert path.is_file() and path.stat().st_size < 16_000_000
+    text = path.with_suffix(".txt").read_text()
+    assert "Licence" in text and "Held-out" in text and "PA-MPJPE" in text
+    lifter = load_lifter()
+    lifter.check_body(anny64)
+    assert lifter.provenance == text
+    params = lifter.predict(_keypoints(clip))
+    T = clip.keypoints_2d.shape[0]
+    assert params.shape.shape == (anny64.shape_dim,)
+    assert params.pose.shape == (T, B, 3)
+    assert params.camera.shape == (T, 3)
+    for t in (params.shape, params.pose, params.camera):
+        assert t.dtype == torch.float64 and bool(torch.isfinite(t).all())
+    assert bool((params.camera[:, 0] > 0).all())
+    # The camera is in image pixels: the predicted keypoints land near the detections.
+    rig = anny64.keypoint_rig(params.shape, "coco17", shape_derivatives=False).to(torch.float64)
+    x = params.camera[:, None, :1] * rig_keypoints(rig, params.pose)[..., :2] + params.camera[:, None, 1:]
+    seen = clip.confidences > 0
+    err = (x - clip.keypoints_2d).norm(dim=-1)[seen]
+    height = float((clip.keypoints_2d[..., 1].amax(1) - clip.keypoints_2d[..., 1].amin(1)).mean())
+    assert float(err.median()) < 0.1 * height
+
+
+def test_better_than_rest_initialisation(anny64, clip):
+    """3D keypoint error (mid-hip-centred) beats the rest pose on the default synthetic clip. Its poses are
+    the rest A-pose plus small sinusoids, so the rest pose's *shape* of the body is already close there
+    (PA-MPJPE about 39 vs the lifter's 46 mm); on a livelier clip the lifter wins on both."""
+    kp = _keypoints(clip)
+    lifted = _errors(anny64, load_lifter().predict(kp), clip.keypoints_3d)
+    rest = _errors(anny64, rest_initialisation(anny64, kp), clip.keypoints_3d)
+    assert lifted[0] < 0.85 * rest[0], (lifted, rest)
+    g = torch.Generator().manual_seed(4)
+    lively = make_clip(anny64, smooth_pose_sequence(40, B, g, amplitude=0.6), seed=5)
+    kp = _keypoints(lively)
+    lifted = _errors(anny64, load_lifter().predict(kp), lively.keypoints_3d)
+    rest = _errors(anny64, rest_initialisation(anny64, kp), lively.keypoints_3d)
+    assert lifted[0] < 0.8 * rest[0] and lifted[1] < 0.8 * rest[1], (lifted, rest)
+
+
+def test_empty_frames_copy_the_nearest_predicted_frame(clip):
+    kp = _keypoints(clip).clone()
+    lifter = load_lifter()
+    full, _, usable = lifter.predict_frames(kp)
+    assert bool(usable.all())
+    kp[[0, 3, 4], :, 2] = 0.0
+    kp[7, :, 2] = 0.0
+    kp[7, 5, 2] = 0.9  # a single keypoint is nothing to normalise by either
+    kp[4, :, :2] = float("nan")  # missing coordinates are ignored with conf 0
+    params = lifter.predict(kp)
+    assert bool(torch.isfinite(params.pose).all() and torch.isfinite(params.camera).all())
+    for frame, source in ((0, 1), (3, 2), (4, 5), (7, 6)):
+        assert torch.equal(params.pose[frame], params.pose[source])
+        assert torch.equal(params.camera[frame], params.camera[source])
+    assert torch.allclose(params.pose[2], full.pose[2], atol=1e-6)  # untouched frames predict as before
+    kp[:, :, 2] = 0.0
+    with pytest.raises(BundleBodyError, match="keypoints"):
+        lifter.predict(kp)
+
+
+def test_corrupt_weights_name_the_file(tmp_path):
+    data = default_lifter_path().read_bytes()
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(data[: len(data) // 2])
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a weights file" * 100)
+    other = tmp_path / "other.pt"
+    torch.save({"format": "something else"}, other)
+    for path in (truncated, garbage, other, tmp_path / "missing.pt"):
+        with pytest.raises(BundleBodyError) as info:
+            load_lifter(path)
+        assert str(path) in str(info.value)
+
+
+def test_box_normalisation_is_invariant_to_translation_and_scale():
+    g = torch.Generator().manual_seed(0)
+    kp = torch.rand(6, 17, 3, generator=g, dtype=torch.float64)
+    kp[..., :2] = 300 * kp[..., :2] + 50
+    kp[:, 3, 2] = 0.0  # missing
+    kp[:, 4, 2] = 0.05  # detected but below the box threshold
+    kp[1, :, 2] = 0.0
+    kp[1, :3, 2] = 0.04  # only weak keypoints: they make the box
+    a = box_normalise(kp)
+    moved = kp.clone()
+    moved[..., :2] = 2.7 * kp[..., :2] + torch.tensor([-500.0, 1234.0], dtype=torch.float64)
+    moved[:, 3, :2] = float("nan")
+    b = box_normalise(moved)
+    assert torch.allclose(a.features, b.features, atol=1e-9)
+    assert torch.allclose(b.scale, 2.7 * a.scale)
+    assert torch.allclose(b.centre, 2.7 * a.centre + torch.tensor([-500.0, 1234.0], dtype=torch.float64))
+    assert bool((a.features[:, 3] == 0).all())  # missing keypoints are zeros
+    assert bool(a.usable.all())
+    box = a.features[0, [k for k in range(17) if k not in (3, 4)], :2]  # the box keypoints' larger side is 1
+    assert float((box.amax(0) - box.amin(0)).max()) == pytest.approx(1.0)
+    assert float(box.abs().max()) == pytest.approx(0.5)
+    # Mirroring twice is the identity.
+    assert torch.equal(flip_features(flip_features(a.features)), a.features)
+
+
+def test_training_pieces(anny64):
+    """The batched kinematics equal rig_keypoints, mirroring is exact, and data synthesis is deterministic."""
+    from bundlebody.init import train
+
+    cfg = train.TrainConfig()
+    shapes = torch.tensor([[0.5, 0.2, 0.0, 0.0, 0.0, -0.5], [-0.5, 0.6, 0.3, -0.2, 0.4, 0.3]], dtype=torch.float64)
+    anchors = train.build_anchors(anny64, shapes)
+    g = torch.Generator().manual_seed(1)
+    pose = 0.4 * torch.randn(8, B, 3, generator=g, dtype=torch.float64)
+    R = rotvec_to_rotmat(pose).to(torch.float32)
+    for a in range(2):
+        rig = anny64.keypoint_rig(shapes[a], "coco17", shape_derivatives=False)
+        got = train.anchor_keypoints(anchors, torch.full((8,), a), R)
+        assert torch.allclose(got[:, :17].double(), rig_keypoints(rig, pose), atol=1e-5)
+    # The linearised rig is exact at the anchor.
+    same = train.anchor_keypoints(anchors, torch.zeros(8, dtype=torch.long), R, anchors.shapes[[0] * 8])
+    assert torch.allclose(same, train.anchor_keypoints(anchors, torch.zeros(8, dtype=torch.long), R), atol=1e-6)
+    # Mirror: the mirrored pose's keypoints are the mirrored keypoints.
+    X = train.anchor_keypoints(anchors, torch.zeros(8, dtype=torch.long), R)[:, :17]
+    Xm = train.anchor_keypoints(anchors, torch.zeros(8, dtype=torch.long), mirror_rotations(R))[:, :17]
+    flipped = X[:, list(COCO17_FLIP)] * torch.tensor([-1.0, 1.0, 1.0])
+    assert torch.allclose(Xm, flipped, atol=1e-3)  # Anny is symmetric to ~0.2 mm
+    assert torch.allclose(rotmat_to_rotvec(mirror_rotations(mirror_rotations(R)).double()), pose, atol=1e-4)
+    # Synthesis is deterministic given the seed, and the target camera is exact for the root.
+    own = torch.zeros(8, dtype=torch.long)
+    out = []
+    for _ in range(2):
+        gen = torch.Generator().manual_seed(7)
+        out.append(train.synthesise(R, own, anchors, torch.arange(8), gen, cfg))
+    (b1, d1, cam), (b2, d2, _) = out
+    assert torch.equal(d1, d2) and torch.equal(b1.features, b2.features)
+    assert d1.shape == (8, 17, 3) and bool(((d1[..., 2] >= 0) & (d1[..., 2] <= 1)).all())
+    root_px = cam.focal[:, None] * cam.root[:, :2] / cam.root[:, 2:] + cam.principal
+    norm = box_normalise(d1)
+    t_px = norm.centre + norm.scale[:, None] * b1.translation
+    assert torch.allclose(t_px, root_px, atol=1e-3)
