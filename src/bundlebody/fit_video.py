@@ -1,0 +1,154 @@
+"""From a video file to 3D people: decode -> detect -> track -> initialise -> bundle-adjust every track.
+
+Output layout (a contract other tools read):
+
+- ``DIR/summary.json``: the video, its frames, fps and size, every track (id, first/last frame, tracked
+  frames, ``E_norm``, inlier frames where the frame's reprojection error is below ``tau_R``, its fits
+  file) and the timings per stage;
+- ``DIR/tracks/<id>/fits.npz`` and ``summary.json``: each track in the keypoint-input format;
+- ``DIR/detections.npz``: every detection (bundlebody's keypoint format; reusable with ``--detections``);
+- ``DIR/overlay.mp4``: the fitted skeletons drawn over the frames, one colour per track;
+- ``DIR/contact_sheet.png``: a grid of overlay frames.
+
+Every file is written to a temporary name and renamed, so an interrupted run leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from bundlebody._version import __version__
+from bundlebody.body.model import BodyModel
+from bundlebody.config import EnergyWeights, SolverConfig
+from bundlebody.fitting import Fit, fit_keypoints
+from bundlebody.io.atomic import atomic_write_json
+from bundlebody.io.fits import write_fit
+from bundlebody.prior.gmm import GaussianMixture
+
+def inlier_frames(fit: Fit) -> np.ndarray:
+    """``(T,)`` bool: frames whose unweighted reprojection error is below ``tau_R`` (all frames if tau_R is None)."""
+    w = fit.weights
+    e_r = fit.energy_terms["E_R"].numpy()
+    if w.tau_R is None or w.lambda_R == 0:
+        return np.ones(e_r.shape[0], dtype=bool)
+    return e_r < w.lambda_R * w.tau_R * (1 - 1e-12)
+
+
+def fit_video(
+    video: Path,
+    out: Path,
+    body: BodyModel,
+    weights: EnergyWeights,
+    solver_config: SolverConfig = SolverConfig(),
+    prior: GaussianMixture | None = None,
+    preset: str = "kinetics",
+    detections: Path | None = None,
+    backend: str = "blazepose",
+    min_track_length: int = 10,
+    max_tracks: int | None = None,
+    initialise: Callable | None = None,
+    status: Callable[[str, int, int], None] | None = None,
+) -> dict:
+    """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
+
+    ``status(stage, done, total)`` reports progress per stage (``detect``, ``fit``, ``render``).
+    ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter.
+    """
+    from bundlebody.video.decode import probe
+    from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
+    from bundlebody.video.track import track_keypoints, track_people
+
+    video, out = Path(video), Path(out)
+    report = status or (lambda stage, done, total: None)
+    info = probe(video)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if detections is not None:
+        _, sequence = read_detections(detections)
+    else:
+        total = info.declared_frames or 0
+        detector = make_detector(backend)
+        sequence = detect_video(video, detector, progress=lambda i, d: report("detect", i + 1, total))
+    out.mkdir(parents=True, exist_ok=True)
+    write_detections(out / "detections.npz", sequence)
+    timings["detect_s"] = time.perf_counter() - t0
+    T = sequence.num_frames
+    image_size = (float(info.width), float(info.height))
+    fps = info.fps
+
+    t0 = time.perf_counter()
+    tracks = track_people(sequence, min_length=min(min_track_length, T), max_tracks=max_tracks) if T > 1 else _single_frame_tracks(sequence)
+    timings["track_s"] = time.perf_counter() - t0
+
+    if initialise is None:
+        from bundlebody.init.lifter import lifter_initialisation as initialise
+    candidates = torch.from_numpy(sequence.keypoints).to(torch.float64) if sequence.max_people > 0 else None
+    t0 = time.perf_counter()
+    fits: list[Fit] = []
+    track_rows = []
+    for number, track in enumerate(tracks):
+        report("fit", number, len(tracks))
+        keypoints = torch.from_numpy(track_keypoints(sequence, track)).to(torch.float64)
+        init = initialise(body, keypoints)
+        fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates)
+        directory = out / "tracks" / f"{number}"
+        inliers = inlier_frames(fit)
+        row = {
+            "id": number,
+            "first_frame": int(track.first),
+            "last_frame": int(track.last),
+            "tracked_frames": int(track.length),
+            "path_cost_px2": float(track.cost),
+            "E_norm": float(fit.energy_norm) if np.isfinite(fit.energy_norm) else None,
+            "inlier_frames": int(inliers.sum()),
+            "inlier_mask": inliers.astype(int).tolist(),
+            "fits": str(Path("tracks") / f"{number}" / "fits.npz"),
+        }
+        write_fit(directory, fit, body, fps=fps, extra_summary={"input": str(video), "track": row})
+        fits.append(fit)
+        track_rows.append(row)
+    report("fit", len(tracks), len(tracks))
+    timings["fit_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    from bundlebody.viz.overlay import render_overlay
+
+    render_overlay(video, out / "overlay.mp4", out / "contact_sheet.png", [f.keypoints_2d.numpy() for f in fits],
+                   [f.observed_2d.numpy()[..., 2] for f in fits], fps=fps or 30.0,
+                   progress=lambda i: report("render", i + 1, T))  # fmt: skip
+    timings["render_s"] = time.perf_counter() - t0
+    summary = {
+        "bundlebody_version": __version__,
+        "video": str(video),
+        "frames": T,
+        "fps": fps,
+        "image_size": list(image_size),
+        "preset": preset,
+        "tracks": track_rows,
+        "timings": timings,
+        "detections": "detections.npz",
+        "overlay": "overlay.mp4",
+        "contact_sheet": "contact_sheet.png",
+    }
+    atomic_write_json(out / "summary.json", summary)
+    return summary
+
+
+def _single_frame_tracks(sequence) -> list:
+    """A one-frame video: every detected person is a one-frame track."""
+    from bundlebody.video.track import Track
+
+    return [Track(indices=np.array([p]), cost=0.0) for p in range(int(sequence.people[0]))] if sequence.num_frames else []
+
+
+def is_video(path: Path) -> bool:
+    """True for a file whose extension names a video container (the CLI's dispatch)."""
+    return Path(path).suffix.lower() in {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".ogv"}
+
+
+__all__ = ["fit_video", "inlier_frames", "is_video"]
