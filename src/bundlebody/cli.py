@@ -606,6 +606,34 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
             typer.echo(f"wrote {json_out}")
 
 
+@benchmark_app.command("aist")
+def benchmark_aist(
+    sequence: Path = typer.Argument(..., help="The AIST++ sequence in the shared npz format."),
+    setting: Path = typer.Argument(..., help="Its camera calibration (AIST++ setting*.json)."),
+    fps: float = typer.Option(10.0, help="Resample to this frame rate."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the per-view results JSON here."),
+    quiet: bool = typer.Option(False, "--quiet"),
+) -> None:
+    """Real cameras: project the sequence's real 3D keypoints into each calibrated camera, fit from each view."""
+    try:
+        from bundlebody.eval.mocap_benchmark import ROWS, run_rows
+        from bundlebody.eval.real_cameras import aist_view_clips
+        from bundlebody.init.lifter import lifter_initialisation
+        from bundlebody.io.atomic import atomic_write_json
+
+        body = load_body(quiet)
+        prior = _default_prior(body, quiet)
+        views = {}
+        for camera, clip in aist_view_clips(body, sequence, setting, fps):
+            rows, _ = run_rows(body, clip, lifter_initialisation, prior, ROWS)
+            views[camera.name] = rows
+            typer.echo(format_table(rows, f"{clip.name} ({clip.observations.shape[0]} frames, gt observations)"))
+        if json_out is not None:
+            atomic_write_json(json_out, {"sequence": str(sequence), "setting": str(setting), "fps": fps, "views": views, "version": __version__})
+    except BundleBodyError as error:
+        _fail(error)
+
+
 def format_table(rows: dict, title: str) -> str:
     """The benchmark table as text, with each row's change against ``init``."""
     lines = [title, f"{'row':<14}{'MPJPE':>9}{'PA-MPJPE':>10}{'accel':>8}{'ord.depth':>10}{'ms/frame':>10}{'vs init':>18}"]

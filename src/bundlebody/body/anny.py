@@ -308,6 +308,12 @@ def _load_anny(skinning: str | None, dtype: torch.dtype):
     """Build (or load from bundlebody's cache) Anny's default model in ``dtype``."""
     import warnings
 
+    try:  # warp prints a banner on initialisation; keep the terminal for our own output
+        import warp
+
+        warp.config.quiet = True
+    except ImportError:
+        pass
     configure_anny_cache()
     first_build = not anny_cache_ready()
     if first_build:

@@ -6,7 +6,7 @@ pinhole camera (azimuth anywhere, elevation 0-30 deg, distance 3.5-7 m, focal 90
 px, optionally a slowly orbiting camera), observed by ``gt`` or ``detector`` (``eval.observations``).
 
 Ground truth is the **raw** motion: errors are on the 12 limb joints of the fitted body's std17 against
-the source's own std17 joints (pelvis-aligned; PA-MPJPE per frame with scale); and, so the retargeting
+the source's own std17 joints (aligned on the hips' midpoint; PA-MPJPE per frame with scale); and, so the retargeting
 residual stays visible, also on all COCO-17 keypoints against the retargeted body (``*_vs_retargeted``).
 """
 
@@ -34,6 +34,7 @@ from bundlebody.prior.gmm import GaussianMixture
 from bundlebody.solve.problem import BodyParams
 
 ROWS: tuple[str, ...] = ("init", "E_R", "E_R+E_P", "E_R+E_P+E_T")
+STD17_HIPS = [1, 5]
 ROW_TERMS = {"E_R": "R", "E_R+E_P": "RP", "E_R+E_P+E_T": "RPT"}
 IMAGE_SIZE = (1280.0, 720.0)
 
@@ -50,6 +51,7 @@ class BenchmarkClip:
         retargeted_coco: ``(T, 17, 3)`` the retargeted body's COCO-17 keypoints, camera frame, m.
         valid: ``(T,)`` frames usable as ground truth (not glitches).
         retarget_residual_mm: median retargeting residual on the limb joints, mm.
+        image_size: (width, height) px.
     """
 
     name: str
@@ -60,6 +62,7 @@ class BenchmarkClip:
     retargeted_coco: np.ndarray
     valid: np.ndarray
     retarget_residual_mm: float
+    image_size: tuple[float, float] = IMAGE_SIZE
 
 
 def _view_rotations(T: int, rng: np.random.Generator, moving: bool) -> np.ndarray:
@@ -96,32 +99,38 @@ def make_benchmark_clip(
     distance = rng.uniform(3.5, 7.0)
     focal = rng.uniform(900, 1600)
     place = np.array([0.0, 0.0, distance])
-    # Re-view the world: X' = R (X - centre) + place, for the raw joints and the retargeted body alike.
-    raw_view = np.einsum("tij,tkj->tki", R, raw - centre) + place
-    pose = target.pose.copy()
-    root = rotvec_to_rotmat(torch.from_numpy(pose[:, 0])).numpy()
-    pose[:, 0] = rotmat_to_rotvec(torch.from_numpy(R @ root)).numpy()
-    translation = np.einsum("tij,tj->ti", R, target.translation - centre) + place
-    rig = body.keypoint_rig(torch.as_tensor(target.shape, dtype=torch.float64), "coco17", shape_derivatives=False)
-    coco = rig_keypoints(rig.to(torch.float64), torch.from_numpy(pose), torch.from_numpy(translation)).numpy()
     principal = np.array(IMAGE_SIZE) / 2 + rng.uniform(-80, 80, size=2)
+    # Re-view the world: X' = R (X - centre) + place, for the raw joints and the retargeted body alike.
+    offset = place - np.einsum("tij,j->ti", R, centre)
+    raw_view, coco = view_retargeted(body, target, raw, R, offset)
     projected = focal * coco[..., :2] / coco[..., 2:] + principal
     if observation == "gt":
         obs = gt_observations(projected)
     else:
         obs = detector_observations(projected, coco[..., 2], rng, noise)
-    valid = target.valid & ~glitch[:T]
-    residual = target.residual_mm[valid][:, list(LIMB12_STD17)]
     return BenchmarkClip(
-        name=Path(path).stem,
-        path=str(path),
-        fps=out_fps,
-        observations=obs,
-        raw_std17=raw_view,
-        retargeted_coco=coco,
-        valid=valid,
-        retarget_residual_mm=float(np.nanmedian(residual)) if residual.size else float("nan"),
-    )
+        name=Path(path).stem, path=str(path), fps=out_fps, observations=obs, raw_std17=raw_view,
+        retargeted_coco=coco, valid=target.valid & ~glitch[:T], retarget_residual_mm=_residual(target, glitch),
+    )  # fmt: skip
+
+
+def view_retargeted(body: BodyModel, target, raw: np.ndarray, R: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The raw joints ``(T, 17, 3)`` and the retargeted body's COCO-17 keypoints, both moved by ``X' = R X + offset``
+    (``R (T, 3, 3)``, ``offset (T, 3)``, from the retargeting's camera frame to the viewing camera's), metres."""
+    raw_view = np.einsum("tij,tkj->tki", R, raw) + offset[:, None]
+    pose = target.pose.copy()
+    root = rotvec_to_rotmat(torch.from_numpy(pose[:, 0])).numpy()
+    pose[:, 0] = rotmat_to_rotvec(torch.from_numpy(R @ root)).numpy()
+    translation = np.einsum("tij,tj->ti", R, target.translation) + offset
+    rig = body.keypoint_rig(torch.as_tensor(target.shape, dtype=torch.float64), "coco17", shape_derivatives=False)
+    coco = rig_keypoints(rig.to(torch.float64), torch.from_numpy(pose), torch.from_numpy(translation)).numpy()
+    return raw_view, coco
+
+
+def _residual(target, glitch: np.ndarray) -> float:
+    valid = target.valid & ~glitch[: target.num_frames]
+    residual = target.residual_mm[valid][:, list(LIMB12_STD17)]
+    return float(np.nanmedian(residual)) if residual.size else float("nan")
 
 
 def _row_errors(body: BodyModel, params: BodyParams, clip: BenchmarkClip, coco_fit: np.ndarray) -> dict[str, np.ndarray]:
@@ -129,8 +138,10 @@ def _row_errors(body: BodyModel, params: BodyParams, clip: BenchmarkClip, coco_f
     rig = body.keypoint_rig(params.shape.to(torch.float64), "std17", shape_derivatives=False).to(torch.float64)
     std17 = rig_keypoints(rig, params.pose.to(torch.float64)).numpy()
     limbs = list(LIMB12_STD17)
-    gt = clip.raw_std17 - clip.raw_std17[:, :1]  # pelvis-aligned
-    pred = std17 - std17[:, :1]
+    # Aligned on the hips' midpoint: both skeletons define hips, while the mocap pelvis sits several cm
+    # from the body model's root (a pelvis alignment would charge that definition gap to every joint).
+    gt = clip.raw_std17 - clip.raw_std17[:, STD17_HIPS].mean(1, keepdims=True)
+    pred = std17 - std17[:, STD17_HIPS].mean(1, keepdims=True)
     valid = np.repeat(clip.valid[:, None], len(limbs), 1)
     hips = [11, 12]
     coco_gt = clip.retargeted_coco - clip.retargeted_coco[:, hips].mean(1, keepdims=True)
@@ -178,12 +189,12 @@ def run_rows(
     out, curves = {}, {}
     for row in rows:
         if row == "init":
-            result = fit_keypoints(body, keypoints, IMAGE_SIZE, weights, "none", solver, init, prior, "h36m")
+            result = fit_keypoints(body, keypoints, clip.image_size, weights, "none", solver, init, prior, "h36m")
             seconds = init_seconds
         else:
             t0 = time.perf_counter()
             w = weights.with_terms(ROW_TERMS[row])
-            result = fit_keypoints(body, keypoints, IMAGE_SIZE, w, "lm", solver, init, prior, "h36m")
+            result = fit_keypoints(body, keypoints, clip.image_size, w, "lm", solver, init, prior, "h36m")
             seconds = time.perf_counter() - t0 + init_seconds
         errors = _row_errors(body, result.params, clip, result.keypoints_3d.numpy())
         out[row] = _summaries([errors], seconds, clip.observations.shape[0])
