@@ -148,6 +148,7 @@ def fit(
     config: Optional[Path] = typer.Option(None, help="TOML file with [energy] and [solver] overrides."),
     prior: Optional[Path] = typer.Option(None, help="Pose prior npz (default: the shipped CMU prior)."),
     detections: Optional[Path] = typer.Option(None, help="Video input: reuse a detections file from `bundlebody detect` instead of detecting."),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Video input: only the first N frames."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Fit the body model over a whole clip: a video (every tracked person) or one person's 2D keypoints
@@ -156,14 +157,14 @@ def fit(
         from bundlebody.fit_video import is_video
 
         if is_video(input):
-            _fit_video(input, out, preset or "kinetics", terms, max_iters, config, prior, detections, quiet)
+            _fit_video(input, out, preset or "kinetics", terms, max_iters, config, prior, detections, max_frames, quiet)
         else:
             _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet)
     except BundleBodyError as error:
         _fail(error)
 
 
-def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, quiet) -> None:
+def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet) -> None:
     from dataclasses import replace
 
     from tqdm import tqdm
@@ -192,7 +193,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar = bars[stage]
         bar.update(done - bar.n)
 
-    summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, status=status)
+    summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, status=status, max_frames=max_frames)
     for bar in bars.values():
         bar.close()
     if not quiet:

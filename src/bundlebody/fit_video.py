@@ -53,11 +53,13 @@ def fit_video(
     max_tracks: int | None = None,
     initialise: Callable | None = None,
     status: Callable[[str, int, int], None] | None = None,
+    max_frames: int | None = None,
 ) -> dict:
     """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
 
     ``status(stage, done, total)`` reports progress per stage (``detect``, ``fit``, ``render``).
     ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter.
+    ``max_frames``: only the video's first frames.
     """
     from bundlebody.video.decode import probe
     from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
@@ -70,10 +72,16 @@ def fit_video(
     t0 = time.perf_counter()
     if detections is not None:
         _, sequence = read_detections(detections)
+        if max_frames is not None and sequence.num_frames > max_frames:
+            from bundlebody.io.keypoints import KeypointSequence
+
+            sequence = KeypointSequence(keypoints=sequence.keypoints[:max_frames], scores=sequence.scores[:max_frames],
+                                        people=sequence.people[:max_frames], image_size=sequence.image_size,
+                                        fps=sequence.fps, source=sequence.source)  # fmt: skip
     else:
-        total = info.declared_frames or 0
+        total = min(info.declared_frames or 0, max_frames or 10**9)
         detector = make_detector(backend)
-        sequence = detect_video(video, detector, progress=lambda i, d: report("detect", i + 1, total))
+        sequence = detect_video(video, detector, stop=max_frames, progress=lambda i, d: report("detect", i + 1, total))
     out.mkdir(parents=True, exist_ok=True)
     write_detections(out / "detections.npz", sequence)
     timings["detect_s"] = time.perf_counter() - t0

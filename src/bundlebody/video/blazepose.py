@@ -7,7 +7,8 @@ graphs do around them is re-implemented here, following its calculators and grap
 ``tensors_to_pose_landmarks_and_segmentation.pbtxt`` and the Tasks ``pose_detector_graph``):
 
 1. **Detector** (``pose_detection.tflite``, input 224x224 RGB in ``[-1, 1]``, the image letterboxed
-   with black borders). Its 2254 SSD anchors are generated as ``SsdAnchorsCalculator`` does (5 layers,
+   with black borders by one bilinear warp without anti-aliasing, as MediaPipe's ImageToTensorCalculator
+   does: an anti-aliased resize scores people lower). Its 2254 SSD anchors are generated as ``SsdAnchorsCalculator`` does (5 layers,
    strides 8, 16, 32, 32, 32, aspect ratio 1 plus the interpolated one, fixed anchor size, so
    28*28*2 + 14*14*2 + 7*7*6 = 2254). Each anchor regresses a box (the *face* box) and 4 keypoints:
    0 mid-hip centre, 1 a point whose distance from 0 is the radius of a circle around the whole body
@@ -18,7 +19,8 @@ graphs do around them is re-implemented here, following its calculators and grap
 2. **Alignment** (``AlignmentPointsRectsCalculator`` + ``RectTransformationCalculator``): a square
    region of interest centred on keypoint 0, side ``2 * |kp1 - kp0| * 1.25``, rotated by
    ``90deg - atan2(-(y1 - y0), x1 - x0)`` so that the body stands upright in the crop.
-3. **Landmarks** (``pose_landmark_full.tflite``, input the 256x256 rotated crop in ``[0, 1]``): 39
+3. **Landmarks** (``pose_landmark_full.tflite``, input the 256x256 rotated crop in ``[0, 1]``, bilinear,
+   border pixels replicated outside the image): 39
    landmarks ``(x, y, z, visibility, presence)`` (33 body + 6 auxiliary; visibility and presence through a
    sigmoid), a pose-presence flag (kept when >= 0.5), a 64x64x39 heatmap used to refine x, y
    (``RefineLandmarksFromHeatmapCalculator``, kernel 7, refine when the window's max sigmoid >= 0.5),
@@ -28,15 +30,30 @@ graphs do around them is re-implemented here, following its calculators and grap
    image); its score is ``detector score * presence flag``.
 
 **Multi-person.** MediaPipe's solutions follow one person (or ``num_poses`` from one detector pass).
-Here every detection above ``min_detection_score`` after NMS gets its own landmark pass; two
-results whose keypoints nearly coincide (mean COCO-17 distance below 10% of the person's size) are
-the same person and the better one is kept.
+Here every detection above ``min_detection_score`` after NMS gets its own landmark pass. A result
+is a duplicate of a better-scoring one (and dropped) when their keypoints nearly coincide (mean COCO-17
+distance below 10% of the person's size), their boxes overlap by IoU > 0.5, or 80% of its box lies
+inside the other's -- which also drops a real person almost hidden behind another.
 
-**Small people.** The detector sees the whole frame at 224 px, so people under ~150 px tall in a
-1080p frame are missed. With ``tiles=True`` (the default) the detector also runs on overlapping square
-tiles (side ``tile_fraction`` of the short image side, ``tile_overlap`` overlap), each letterboxed to
-224 px, i.e. zoomed in ~1/tile_fraction times; detections from all views are mapped to the image and
-merged by NMS before the landmark passes. ``propagate=True`` additionally re-runs the landmark model
+**Agreement with MediaPipe.** On the full frame only (``tiles=False``), the 33 landmarks agree with
+mediapipe 0.10.21's own legacy pipeline (``mp.solutions.pose``, static images, model_complexity 1) to
+5.5-7 px mean, 11-16 px max on Pose2Sim frames with a ~700-1000 px tall person (the same frames, bit
+for bit); the remaining difference comes from details of resampling and NMS not reproduced exactly.
+
+**False people.** Two checks drop most wrong results: a region whose landmark-model hip centre
+(auxiliary landmark 33) lies more than ``max_roi_shift`` (10%) of the region's side from the
+detector's hip centre does not frame one whole person; a region rotated more than
+``max_rotation_deg`` (150 deg) from upright is almost always a person seen upside-down by mistake
+(gymnasts excepted: pass None). Measured on the three test videos: the true people had shifts below
+0.09, the false ones mostly 0.1-0.15.
+
+**Small people.** The detector sees the whole frame at 224 px and needs a person to be roughly a
+third of that, so on its own it misses most people who are not close to the camera (the bystander in
+Pose2Sim, both people in Sports2D, everybody in vtest.avi). With ``tiles`` (on by default) the detector
+also runs on overlapping square tiles (side ``fraction`` x the short image side for each fraction given,
+``tile_overlap`` overlap between neighbours), each letterboxed to 224 px, i.e. zoomed in ~1/fraction
+times; detections from all views are mapped to the image and merged by (plain) NMS, and candidate
+regions that overlap by IoU > 0.5 (as axis-aligned squares) get one landmark pass, not several. ``propagate=True`` additionally re-runs the landmark model
 on the regions of the people found in the previous frame (MediaPipe's own tracking ROI, from the
 auxiliary landmarks 33 and 34), which bridges frames where the detector misses someone; it makes the
 detector stateful (``reset()`` between clips).
@@ -48,6 +65,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -56,6 +74,8 @@ from bundlebody.video.detect import Detections
 
 __all__ = [
     "BLAZEPOSE_TO_COCO17",
+    "DEFAULT_TILES",
+    "SMALL_PEOPLE_TILES",
     "BlazePoseDetector",
     "Person",
     "Roi",
@@ -77,6 +97,10 @@ NUM_BODY_LANDMARKS = 33
 _SCORE_CLIP = 100.0
 _NMS_IOU = 0.3
 _ROI_SCALE = 1.25
+DEFAULT_TILES: tuple[float, ...] = (0.6,)
+"""Default tile grid(s): tiles of 0.6 x the short image side (zoom ~1.7x over the full frame)."""
+SMALL_PEOPLE_TILES: tuple[float, ...] = (0.6, 0.35)
+"""Adds a finer grid (0.35 x the short side) for people under ~15% of the image height."""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -357,11 +381,59 @@ def _interpreter(path: Path, threads: int):
             "the LiteRT runtime is not installed: pip install ai-edge-litert==2.3.0", where="BlazePose"
         ) from None
     try:
-        interpreter = Interpreter(model_path=str(path), num_threads=max(1, int(threads)))
-        interpreter.allocate_tensors()
+        with _quiet_stderr():  # LiteRT prints "INFO: Created TensorFlow Lite XNNPACK delegate" on fd 2
+            interpreter = Interpreter(model_path=str(path), num_threads=max(1, int(threads)))
+            interpreter.allocate_tensors()
     except Exception as e:  # noqa: BLE001 - LiteRT raises ValueError/RuntimeError of its own
         raise BundleBodyError(f"LiteRT cannot load the model: {e}", where=str(path)) from None
     return interpreter
+
+
+class _quiet_stderr:
+    """Silence the process's file descriptor 2 (C++ logging) for the duration of a ``with`` block."""
+
+    def __enter__(self):
+        import sys
+
+        self._saved = None
+        try:
+            sys.stderr.flush()
+            self._saved = os.dup(2)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            os.close(devnull)
+        except OSError:  # pragma: no cover - no fd 2 (embedded interpreters)
+            self._saved = None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._saved is not None:
+            os.dup2(self._saved, 2)
+            os.close(self._saved)
+
+
+def warp_affine_replicate(image: np.ndarray, matrix: np.ndarray, size: int) -> np.ndarray:
+    """``(size, size, C)`` float32 crop of ``image`` (H, W, C): output pixel centre ``(u + 0.5, v + 0.5)``
+    samples the image at ``matrix @ (u + 0.5, v + 0.5, 1)`` (continuous pixel coordinates), bilinearly,
+    with coordinates clamped to the image (cv2.warpAffine with INTER_LINEAR and BORDER_REPLICATE)."""
+    h, w = image.shape[:2]
+    c = image.shape[2] if image.ndim == 3 else 1
+    if h < 2 or w < 2:
+        image = np.pad(image.reshape(h, w, c), ((0, max(0, 2 - h)), (0, max(0, 2 - w)), (0, 0)), mode="edge")
+        h, w = image.shape[:2]
+    grid = np.arange(size, dtype=np.float32) + 0.5
+    m = np.asarray(matrix, dtype=np.float32)
+    x = np.clip(m[0, 0] * grid[None, :] + m[0, 1] * grid[:, None] + (m[0, 2] - 0.5), 0.0, w - 1.0)
+    y = np.clip(m[1, 0] * grid[None, :] + m[1, 1] * grid[:, None] + (m[1, 2] - 0.5), 0.0, h - 1.0)
+    x0 = np.minimum(x.astype(np.intp), w - 2)  # x >= 0, so the cast is floor
+    y0 = np.minimum(y.astype(np.intp), h - 2)
+    fx = (x - x0).astype(np.float32)[..., None]
+    fy = (y - y0).astype(np.float32)[..., None]
+    flat = image.reshape(h * w, c)
+    i = y0 * w + x0
+    top = flat[i].astype(np.float32) * (1 - fx) + flat[i + 1] * fx
+    bottom = flat[i + w].astype(np.float32) * (1 - fx) + flat[i + w + 1] * fx
+    return top * (1 - fy) + bottom * fy
 
 
 @dataclass(frozen=True)
@@ -394,10 +466,16 @@ class BlazePoseDetector:
     Args:
         min_detection_score: detector score threshold (MediaPipe's ``min_detection_confidence``, 0.5).
         min_presence: pose-presence threshold of the landmark model (0.5).
-        tiles: also run the detector on overlapping tiles (small people).
-        tile_fraction: tile side as a fraction of the short image side.
+        tiles: also run the detector on overlapping square tiles, one grid per value: the tile side as a
+            fraction of the short image side (``True``: ``DEFAULT_TILES`` = (0.6,); ``SMALL_PEOPLE_TILES``
+            = (0.6, 0.35) for crowds of small people; ``False``: the full frame only).
         tile_overlap: overlap of neighbouring tiles (fraction of the tile side).
         propagate: also re-run the landmark model on the previous frame's people (stateful).
+        max_roi_shift: drop a person whose landmark model puts the hip centre (auxiliary landmark 33)
+            farther than this x the ROI side from the ROI's centre (a region that does not hold one
+            whole person; None: keep all).
+        max_rotation_deg: drop detections whose ROI is rotated more than this from upright (nearly all
+            upside-down detections are false; None: keep all).
         max_people: keep at most this many people (highest scores), None = all.
         refine: refine landmarks with the heatmap (MediaPipe does).
         threads: LiteRT threads per model.
@@ -411,17 +489,23 @@ class BlazePoseDetector:
         *,
         min_detection_score: float = 0.5,
         min_presence: float = 0.5,
-        tiles: bool = True,
-        tile_fraction: float = 0.6,
+        tiles: bool | Sequence[float] = True,
         tile_overlap: float = 0.25,
         propagate: bool = False,
+        max_roi_shift: float | None = 0.1,
+        max_rotation_deg: float | None = 150.0,
         max_people: int | None = None,
         refine: bool = True,
         threads: int = 1,
         model_files: dict[str, str | os.PathLike[str]] | None = None,
     ) -> None:
-        if not 0.0 < tile_fraction <= 1.0:
-            raise BundleBodyError(f"tile_fraction must be in (0, 1], got {tile_fraction}", where="BlazePose")
+        if tiles is True:
+            tiles = DEFAULT_TILES
+        elif tiles is False or tiles is None:
+            tiles = ()
+        tiles = tuple(float(f) for f in tiles)
+        if any(not 0.0 < f < 1.0 for f in tiles):
+            raise BundleBodyError(f"tile fractions must be in (0, 1), got {list(tiles)}", where="BlazePose")
         if not 0.0 <= tile_overlap < 1.0:
             raise BundleBodyError(f"tile_overlap must be in [0, 1), got {tile_overlap}", where="BlazePose")
         if model_files is None:
@@ -430,10 +514,11 @@ class BlazePoseDetector:
             model_files = blazepose_model_files()
         self.min_detection_score = float(min_detection_score)
         self.min_presence = float(min_presence)
-        self.tiles = bool(tiles)
-        self.tile_fraction = float(tile_fraction)
+        self.tiles = tiles
         self.tile_overlap = float(tile_overlap)
         self.propagate = bool(propagate)
+        self.max_roi_shift = None if max_roi_shift is None else float(max_roi_shift)
+        self.max_rotation = None if max_rotation_deg is None else math.radians(float(max_rotation_deg))
         self.max_people = max_people
         self.refine = bool(refine)
         self._detector = _interpreter(Path(model_files["detector"]), threads)
@@ -469,18 +554,17 @@ class BlazePoseDetector:
 
     # ---------------------------------------------------------------------------------- detector
 
-    def _run_detector(self, image, view: _View) -> tuple[np.ndarray, np.ndarray]:
-        """Detections in one view -> (scores (M,), keypoints (M, 4, 2) px, boxes (M, 4) px)."""
+    def _run_detector(self, image, view: _View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Detections in one view -> scores (M,), face boxes (M, 4) px, alignment keypoints (M, 4, 2) px."""
         from PIL import Image
 
+        # Letterbox as ImageToTensorCalculator (keep_aspect_ratio, BORDER_ZERO): one bilinear warp (PIL fills
+        # outside the image with black), no anti-aliasing (the model expects it: scores are higher than with an anti-aliased resize).
         scale = DETECTOR_SIZE / max(view.w, view.h)
-        nw = max(1, int(round(view.w * scale)))
-        nh = max(1, int(round(view.h * scale)))
-        box = (view.x0, view.y0, view.x0 + view.w, view.y0 + view.h)
-        content = image.resize((nw, nh), Image.Resampling.BILINEAR, box=box)
-        canvas = Image.new("RGB", (DETECTOR_SIZE, DETECTOR_SIZE))
-        pad_x, pad_y = (DETECTOR_SIZE - nw) // 2, (DETECTOR_SIZE - nh) // 2
-        canvas.paste(content, (pad_x, pad_y))
+        pad_x = (DETECTOR_SIZE - view.w * scale) / 2
+        pad_y = (DETECTOR_SIZE - view.h * scale) / 2
+        data = (1 / scale, 0.0, view.x0 - pad_x / scale, 0.0, 1 / scale, view.y0 - pad_y / scale)
+        canvas = image.transform((DETECTOR_SIZE, DETECTOR_SIZE), Image.Transform.AFFINE, data, Image.Resampling.BILINEAR)
         tensor = np.asarray(canvas, dtype=np.float32)[None] / 127.5 - 1.0
         self._detector.set_tensor(self._det_in, tensor)
         self._detector.invoke()
@@ -489,10 +573,9 @@ class BlazePoseDetector:
         raw_scores = self._detector.get_tensor(self._det_scores)[0]
         scores, boxes, kps = decode_detections(raw_boxes, raw_scores, pose_detection_anchors(), self.min_detection_score)
         scores, boxes, kps = weighted_nms(scores, boxes, kps)
-        sx, sy = nw / view.w, nh / view.h
 
         def to_px(x, y):
-            return view.x0 + (x * DETECTOR_SIZE - pad_x) / sx, view.y0 + (y * DETECTOR_SIZE - pad_y) / sy
+            return view.x0 + (x * DETECTOR_SIZE - pad_x) / scale, view.y0 + (y * DETECTOR_SIZE - pad_y) / scale
 
         kx, ky = to_px(kps[..., 0], kps[..., 1])
         bx1, by1 = to_px(boxes[:, 0], boxes[:, 1])
@@ -502,8 +585,8 @@ class BlazePoseDetector:
     def views(self, width: int, height: int) -> list[_View]:
         """The full frame, plus the tiles when ``tiles`` is on."""
         views = [_View(0.0, 0.0, float(width), float(height))]
-        if self.tiles:
-            tiles = tile_views(width, height, self.tile_fraction, self.tile_overlap)
+        for fraction in self.tiles:
+            tiles = tile_views(width, height, fraction, self.tile_overlap)
             if len(tiles) > 1:
                 views += tiles
         return views
@@ -522,27 +605,27 @@ class BlazePoseDetector:
         if scores.size == 0:
             return []
         scores, _, kps = weighted_nms(scores, np.concatenate(all_b), np.concatenate(all_k), weighted=False)
-        return [(float(s), roi_from_alignment(k[0], k[1])) for s, k in zip(scores, kps)]
+        rois = [roi_from_alignment(k[0], k[1]) for k in kps]
+        if len(rois) > 1:  # the same person seen in several views: one landmark pass is enough
+            squares = np.array([[r.cx - r.size / 2, r.cy - r.size / 2, r.cx + r.size / 2, r.cy + r.size / 2] for r in rois])
+            scores, _, picked = weighted_nms(scores, squares, np.arange(len(rois), dtype=np.float32)[:, None], 0.5, weighted=False)
+            rois = [rois[int(i)] for i in picked[:, 0]]
+        return list(zip((float(v) for v in scores), rois))
 
     # ---------------------------------------------------------------------------------- landmarks
 
-    def _crop(self, image, roi: Roi, cache: dict):
-        from PIL import Image
+    def _crop(self, frame: np.ndarray, roi: Roi) -> np.ndarray:
+        """The ROI warped to 256 x 256 RGB, bilinear, edge pixels replicated outside the image (as
+        MediaPipe's ImageToTensorCalculator with its default BORDER_REPLICATE)."""
+        return warp_affine_replicate(frame, roi.matrix(LANDMARK_SIZE), LANDMARK_SIZE)
 
-        factor = max(1, int(roi.size // (2 * LANDMARK_SIZE)))  # box-filter big crops first (no aliasing)
-        if factor not in cache:
-            cache[factor] = image if factor == 1 else image.reduce(factor)
-        source = cache[factor]
-        m = roi.matrix(LANDMARK_SIZE) / factor
-        data = (m[0, 0], m[0, 1], m[0, 2] - 0.0, m[1, 0], m[1, 1], m[1, 2])
-        return source.transform((LANDMARK_SIZE, LANDMARK_SIZE), Image.Transform.AFFINE, data, Image.Resampling.BILINEAR)
-
-    def landmarks_in(self, image, roi: Roi, score: float, cache: dict | None = None) -> Person | None:
-        """Run the landmark model in ``roi`` (on a PIL image); None when the pose flag is below threshold."""
+    def landmarks_in(self, frame: np.ndarray, roi: Roi, score: float) -> Person | None:
+        """Run the landmark model in ``roi`` of an RGB frame; None when the pose is absent or implausible."""
         if not (roi.size > 4 and math.isfinite(roi.size) and math.isfinite(roi.cx) and math.isfinite(roi.cy)):
             return None
-        crop = self._crop(image, roi, {} if cache is None else cache)
-        tensor = np.asarray(crop, dtype=np.float32)[None] / 255.0
+        if self.max_rotation is not None and abs(roi.rotation) > self.max_rotation:
+            return None
+        tensor = self._crop(frame, roi)[None] * np.float32(1 / 255.0)
         self._landmarks.set_tensor(self._lm_in, tensor)
         self._landmarks.invoke()
         self.stats["landmark_runs"] += 1
@@ -559,6 +642,10 @@ class BlazePoseDetector:
         out[:, 2] = raw[:, 2] / LANDMARK_SIZE * roi.size
         out[:, 3] = _sigmoid(raw[:, 3])
         out[:, 4] = _sigmoid(raw[:, 4])
+        if self.max_roi_shift is not None:
+            shift = math.hypot(float(out[33, 0]) - roi.cx, float(out[33, 1]) - roi.cy) / roi.size
+            if shift > self.max_roi_shift:
+                return None
         world = np.asarray(self._landmarks.get_tensor(self._lm_out["world"]), np.float32).reshape(NUM_LANDMARKS, 3)
         return Person(out, float(score) * flag, flag, roi, world)
 
@@ -566,19 +653,15 @@ class BlazePoseDetector:
 
     def detect_people(self, frame: np.ndarray) -> list[Person]:
         """All people in one RGB frame, best score first, duplicates removed."""
-        from PIL import Image
-
         frame = np.ascontiguousarray(frame)
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise BundleBodyError(
                 f"frames must be (H, W, 3) uint8 RGB arrays, got {frame.shape} {frame.dtype}", where="BlazePose"
             )
-        image = Image.fromarray(frame)
-        cache: dict = {}
         candidates = self.detect_rois(frame)
         if self.propagate:
             candidates += [(p.score, p.aux_roi()) for p in self._previous]
-        people = [p for score, roi in candidates if (p := self.landmarks_in(image, roi, score, cache)) is not None]
+        people = [p for score, roi in candidates if (p := self.landmarks_in(frame, roi, score)) is not None]
         people = _dedupe(people, frame.shape[1], frame.shape[0])
         if self.max_people is not None:
             people = people[: int(self.max_people)]

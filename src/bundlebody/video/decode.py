@@ -71,7 +71,7 @@ class VideoInfo:
 
 def _av():
     try:
-        import av  # noqa: F401
+        import av
     except ImportError:  # pragma: no cover - av is a hard dependency
         raise BundleBodyError("PyAV is not installed: pip install av==18.1.1", where="video decoding") from None
     return av
@@ -135,7 +135,7 @@ def probe(path: str | os.PathLike[str], *, autorotate: bool = True) -> VideoInfo
         rotation = 0
         try:
             first = next(container.decode(stream), None)
-        except Exception:
+        except Exception:  # noqa: BLE001
             first = None  # errors show up, with the file named, when frames are read
         if first is not None:
             rotation = _rotation(first)

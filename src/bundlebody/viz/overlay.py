@@ -65,7 +65,7 @@ def render_overlay(
                 if tracks_2d and t >= T:
                     break
                 skeletons = [k[t] for k in tracks_2d]
-                drawn = draw_skeletons(frame, skeletons)[:height, :width]
+                drawn = draw_skeletons(frame, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)))[:height, :width]
                 for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(drawn), format="rgb24")):
                     container.mux(packet)
                 if t in wanted:

@@ -1,0 +1,318 @@
+"""Tracking people through per-frame detections by shortest paths (Arnab et al. 2019, section 4).
+
+The paper ("Initialisation by tracking"): *"We select bounding boxes by computing the shortest path
+from the start to the end of the video: distances between detected people in subsequent frames are
+equal to the mean-squared-error in pixels between detected keypoints. As there may be missing person
+detections, we allow the shortest-path algorithm to skip frames with a penalty of 100 pixels."* Skipped
+frames are later initialised from the nearest non-skipped frame (:func:`nearest_tracked_frames`,
+:func:`fill_skipped`).
+
+**The graph.** Nodes are the detections of every frame, plus a source before frame 0 and a sink after
+the last frame. A path visits at most one detection per frame, in frame order; each frame it does not
+visit is *skipped*. Costs, all in **squared pixels**:
+
+* an edge between detection ``a`` in frame ``s`` and detection ``b`` in frame ``t > s`` costs
+  ``MSE(a, b) + (t - s - 1) * skip_cost_px**2``, where ``MSE`` is the mean over the keypoints confident
+  (``conf > min_confidence``) in both of the squared pixel distance ``(dx**2 + dy**2)``; two detections
+  with no such keypoint in common are not connected;
+* the source -> (frame ``t``) edge costs ``t * skip_cost_px**2`` (frames ``0 .. t-1`` skipped), the
+  (frame ``t``) -> sink edge ``(T - 1 - t) * skip_cost_px**2``; the empty path costs ``T *
+  skip_cost_px**2``.
+
+So the paper's penalty of 100 pixels enters the squared-distance cost as ``100**2 = 10^4 px^2`` per
+skipped frame: skipping one frame costs as much as a step whose keypoints move 100 px (root mean
+square) -- a step that moves more than ``skip_cost_px * sqrt(k + 1)`` is dearer than skipping ``k``
+frames around it. Inside a track at most ``max_skip`` consecutive frames can be skipped (skip edges of
+bounded length: the dynamic programme looks back ``max_skip + 1`` frames); a track may start and end
+anywhere (leading and trailing skips are not bounded). ``max_step_px`` (off by default, as in the
+paper) additionally removes edges whose RMS keypoint distance exceeds it, which stops a track from
+jumping to another person when its own leaves the picture.
+
+**Several people.** :func:`track_people` finds the best (cheapest) path, removes its detections, and
+repeats while the next path still has at least ``min_length`` detections (or ``max_tracks`` are found).
+Each path is found by dynamic programming over the frames, ``O(T * (max_skip + 1) * P^2 * 17)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from bundlebody.errors import BundleBodyError
+from bundlebody.io.keypoints import KeypointSequence
+
+__all__ = [
+    "Track",
+    "fill_skipped",
+    "keypoint_distances",
+    "nearest_tracked_frames",
+    "shortest_path_track",
+    "track_keypoints",
+    "track_people",
+    "track_sequence",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One person's path through a clip.
+
+    Attributes:
+        indices: ``(T,)`` int64: the chosen detection (person slot) in each frame, ``-1`` where the
+            frame is skipped.
+        cost: the path's total cost in px^2 (step MSEs plus ``skip_cost_px**2`` per skipped frame).
+    """
+
+    indices: np.ndarray
+    cost: float
+
+    def __post_init__(self) -> None:
+        idx = np.asarray(self.indices, dtype=np.int64).reshape(-1).copy()
+        idx[idx < 0] = -1
+        idx.setflags(write=False)
+        object.__setattr__(self, "indices", idx)
+        object.__setattr__(self, "cost", float(self.cost))
+
+    @property
+    def num_frames(self) -> int:
+        """T (tracked plus skipped frames)."""
+        return int(self.indices.shape[0])
+
+    @property
+    def frames(self) -> np.ndarray:
+        """The frames the track has a detection in."""
+        return np.flatnonzero(self.indices >= 0)
+
+    @property
+    def length(self) -> int:
+        """Number of frames with a detection."""
+        return int((self.indices >= 0).sum())
+
+    @property
+    def first(self) -> int:
+        """First tracked frame (-1 for an empty track)."""
+        f = self.frames
+        return int(f[0]) if f.size else -1
+
+    @property
+    def last(self) -> int:
+        """Last tracked frame (-1 for an empty track)."""
+        f = self.frames
+        return int(f[-1]) if f.size else -1
+
+
+def _as_arrays(detections) -> tuple[np.ndarray, np.ndarray]:
+    """KeypointSequence | sequence of Detections -> keypoints (T, P, 17, 3), people (T,)."""
+    if isinstance(detections, KeypointSequence):
+        return detections.keypoints.astype(np.float64), detections.people.astype(np.int64)
+    frames = list(detections)
+    t = len(frames)
+    p = max((len(d) for d in frames), default=0)
+    kp = np.zeros((t, p, 17, 3), np.float64)
+    people = np.zeros(t, np.int64)
+    for i, d in enumerate(frames):
+        n = len(d)
+        people[i] = n
+        if n:
+            kp[i, :n] = d.keypoints
+    return kp, people
+
+
+def keypoint_distances(a: np.ndarray, b: np.ndarray, min_confidence: float = 0.3) -> np.ndarray:
+    """``(Pa, 17, 3)`` x ``(Pb, 17, 3)`` -> ``(Pa, Pb)`` mean squared keypoint distance in px^2 over the
+    keypoints with ``conf > min_confidence`` in both; ``inf`` where they share none."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        return np.zeros((a.shape[0], b.shape[0]))
+    both = (a[:, None, :, 2] > min_confidence) & (b[None, :, :, 2] > min_confidence)
+    d2 = ((a[:, None, :, :2] - b[None, :, :, :2]) ** 2).sum(-1)
+    n = both.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mse = np.where(n > 0, (d2 * both).sum(-1) / np.maximum(n, 1), np.inf)
+    return mse
+
+
+class _Graph:
+    """The per-clip distances between detections of frames up to ``max_skip + 1`` apart (computed once)."""
+
+    def __init__(self, kp: np.ndarray, people: np.ndarray, max_skip: int, min_confidence: float, max_step_px):
+        self.kp, self.people, self.max_skip = kp, people, int(max_skip)
+        self.T = int(people.shape[0])
+        self.dist: dict[tuple[int, int], np.ndarray] = {}
+        gate = None if max_step_px is None else float(max_step_px) ** 2
+        for t in range(self.T):
+            for k in range(1, self.max_skip + 2):
+                s = t - k
+                if s < 0:
+                    break
+                if people[s] == 0 or people[t] == 0:
+                    continue
+                d = keypoint_distances(kp[s, : people[s]], kp[t, : people[t]], min_confidence)
+                if gate is not None:
+                    d = np.where(d > gate, np.inf, d)
+                self.dist[(s, t)] = d
+
+
+def _shortest(graph: _Graph, available: list[np.ndarray], skip2: float) -> Track:
+    """The cheapest source-to-sink path using only available detections (see the module docstring)."""
+    T = graph.T
+    best: list[np.ndarray] = []
+    back: list[tuple[np.ndarray, np.ndarray]] = []
+    for t in range(T):
+        n = int(graph.people[t])
+        cost = np.full(n, t * skip2)
+        prev_t = np.full(n, -1, np.int64)
+        prev_j = np.full(n, -1, np.int64)
+        for k in range(1, graph.max_skip + 2):
+            s = t - k
+            if s < 0:
+                break
+            d = graph.dist.get((s, t))
+            if d is None:
+                continue
+            cand = best[s][:, None] + d + (k - 1) * skip2
+            j = np.argmin(cand, axis=0)
+            c = cand[j, np.arange(n)]
+            better = c < cost
+            cost = np.where(better, c, cost)
+            prev_t = np.where(better, s, prev_t)
+            prev_j = np.where(better, j, prev_j)
+        cost = np.where(available[t], cost, np.inf)
+        best.append(cost)
+        back.append((prev_t, prev_j))
+
+    total, end = T * skip2, None
+    for t in range(T):
+        if best[t].size:
+            j = int(np.argmin(best[t]))
+            c = best[t][j] + (T - 1 - t) * skip2
+            if c < total:
+                total, end = c, (t, j)
+    indices = np.full(T, -1, np.int64)
+    while end is not None:
+        t, j = end
+        indices[t] = j
+        pt, pj = int(back[t][0][j]), int(back[t][1][j])
+        end = (pt, pj) if pt >= 0 else None
+    return Track(indices, total)
+
+
+def _check(skip_cost_px: float, max_skip: int, min_length: int) -> None:
+    if not (np.isfinite(skip_cost_px) and skip_cost_px > 0):
+        raise BundleBodyError(f"skip_cost_px must be a positive number, got {skip_cost_px!r}", where="tracking")
+    if int(max_skip) != max_skip or max_skip < 0:
+        raise BundleBodyError(f"max_skip must be an integer >= 0, got {max_skip!r}", where="tracking")
+    if int(min_length) != min_length or min_length < 1:
+        raise BundleBodyError(f"min_length must be an integer >= 1, got {min_length!r}", where="tracking")
+
+
+def shortest_path_track(
+    detections: KeypointSequence | Sequence,
+    *,
+    skip_cost_px: float = 100.0,
+    max_skip: int = 15,
+    min_confidence: float = 0.3,
+    max_step_px: float | None = None,
+) -> Track:
+    """The single cheapest track through ``detections`` (a KeypointSequence or per-frame Detections)."""
+    _check(skip_cost_px, max_skip, 1)
+    kp, people = _as_arrays(detections)
+    graph = _Graph(kp, people, max_skip, min_confidence, max_step_px)
+    available = [np.ones(int(n), bool) for n in people]
+    return _shortest(graph, available, float(skip_cost_px) ** 2)
+
+
+def track_people(
+    detections: KeypointSequence | Sequence,
+    *,
+    skip_cost_px: float = 100.0,
+    max_skip: int = 15,
+    min_confidence: float = 0.3,
+    min_length: int = 10,
+    max_tracks: int | None = None,
+    max_step_px: float | None = None,
+) -> list[Track]:
+    """Every person worth tracking: best track, remove its detections, repeat (module docstring).
+
+    Args:
+        detections: a :class:`KeypointSequence` or a sequence of per-frame ``Detections``.
+        skip_cost_px: the paper's skip penalty in pixels (enters the cost squared, per skipped frame).
+        max_skip: most consecutive frames a track may skip between two of its detections.
+        min_confidence: keypoints at or below this confidence do not count in distances.
+        min_length: stop when the next best track has fewer detections than this.
+        max_tracks: stop after this many tracks (None: no limit).
+        max_step_px: drop steps whose RMS keypoint distance exceeds this (None: no gate, as the paper).
+    Returns:
+        The tracks, cheapest (first found) first; they never share a detection.
+    """
+    _check(skip_cost_px, max_skip, min_length)
+    kp, people = _as_arrays(detections)
+    graph = _Graph(kp, people, max_skip, min_confidence, max_step_px)
+    available = [np.ones(int(n), bool) for n in people]
+    tracks: list[Track] = []
+    while max_tracks is None or len(tracks) < max_tracks:
+        if not any(a.any() for a in available):
+            break
+        track = _shortest(graph, available, float(skip_cost_px) ** 2)
+        if track.length < min_length:
+            break
+        tracks.append(track)
+        for t in track.frames:
+            available[t][track.indices[t]] = False
+    return tracks
+
+
+def nearest_tracked_frames(track: Track | np.ndarray) -> np.ndarray:
+    """``(T,)`` int64: for each frame, the nearest frame where the track has a detection (itself when it
+    has one; on a tie, the earlier frame); all ``-1`` for an empty track."""
+    idx = track.indices if isinstance(track, Track) else np.asarray(track, np.int64)
+    frames = np.flatnonzero(idx >= 0)
+    T = idx.shape[0]
+    if frames.size == 0:
+        return np.full(T, -1, np.int64)
+    t = np.arange(T)
+    right = np.clip(np.searchsorted(frames, t, side="left"), 0, frames.size - 1)
+    left = np.clip(right - 1, 0, frames.size - 1)
+    after, before = frames[right], frames[left]
+    use_before = np.abs(t - before) <= np.abs(after - t)
+    return np.where(use_before, before, after).astype(np.int64)
+
+
+def fill_skipped(values: np.ndarray, track: Track | np.ndarray) -> np.ndarray:
+    """A copy of per-frame ``values`` ``(T, ...)`` (e.g. an initial pose per frame) where every skipped frame
+    takes the value of its nearest tracked frame (:func:`nearest_tracked_frames`)."""
+    values = np.asarray(values)
+    source = nearest_tracked_frames(track)
+    if values.shape[0] != source.shape[0]:
+        raise BundleBodyError(f"values have {values.shape[0]} frames, the track {source.shape[0]}", where="fill_skipped")
+    if (source < 0).any():
+        raise BundleBodyError("the track has no tracked frame to copy from", where="fill_skipped")
+    return values[source].copy()
+
+
+def track_keypoints(detections: KeypointSequence, track: Track) -> np.ndarray:
+    """``(T, 17, 3)`` float32: the track's keypoints; skipped frames are zeros (no observation)."""
+    if track.num_frames != detections.num_frames:
+        raise BundleBodyError(
+            f"the track has {track.num_frames} frames, the detections {detections.num_frames}", where="track_keypoints"
+        )
+    out = np.zeros((track.num_frames, 17, 3), np.float32)
+    f = track.frames
+    out[f] = detections.keypoints[f, track.indices[f]]
+    return out
+
+
+def track_sequence(detections: KeypointSequence, track: Track) -> KeypointSequence:
+    """One person's :class:`KeypointSequence` (``P = 1``; skipped frames have nobody), ready for fitting."""
+    kp = track_keypoints(detections, track)
+    has = track.indices >= 0
+    scores = np.zeros((track.num_frames, 1), np.float32)
+    f = track.frames
+    scores[f, 0] = detections.scores[f, track.indices[f]]
+    return KeypointSequence(
+        kp[:, None], scores, has.astype(np.int64), image_size=detections.image_size, fps=detections.fps,
+        source=detections.source,
+    )

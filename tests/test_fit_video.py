@@ -1,0 +1,51 @@
+"""bundlebody fit VIDEO end to end on a real clip, and its bad inputs (one-line errors, no partial files)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from bundlebody.cli import app
+from bundlebody.io.fits import read_fits
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def multi_person(shared_data):
+    return shared_data / "videos" / "pose2sim" / "Demo_MultiPerson" / "videos" / "cam01.mp4"
+
+
+def test_fit_video_writes_the_documented_layout(multi_person, tmp_path_factory):
+    out = tmp_path_factory.mktemp("video")
+    result = runner.invoke(app, ["fit", str(multi_person), "--out", str(out), "--max-frames", "12", "--max-iters", "15", "--quiet"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 12 and summary["preset"] == "kinetics"
+    assert len(summary["tracks"]) >= 2  # three people walk through this clip
+    for key in ("detect_s", "track_s", "fit_s", "render_s"):
+        assert summary["timings"][key] >= 0
+    for track in summary["tracks"]:
+        fits = read_fits(out / track["fits"])
+        assert fits["keypoints3d"].shape == (12, 17, 3) and np.isfinite(fits["keypoints3d"]).all()
+        assert json.loads((out / "tracks" / str(track["id"]) / "summary.json").read_text())["frames"] == 12
+        assert 0 <= track["inlier_frames"] <= 12
+    assert (out / "overlay.mp4").stat().st_size > 1000 and (out / "contact_sheet.png").stat().st_size > 1000
+    assert (out / "detections.npz").exists()
+    assert not list(out.rglob("*.tmp*"))
+
+
+def test_not_a_video_gives_a_one_line_error(tmp_path):
+    bad = tmp_path / "fake.mp4"
+    bad.write_bytes(b"this is not a video")
+    result = runner.invoke(app, ["fit", str(bad), "--out", str(tmp_path / "o")])
+    assert result.exit_code != 0 and "fake.mp4" in result.output
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_missing_video(tmp_path):
+    result = runner.invoke(app, ["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "o")])
+    assert result.exit_code != 0 and "none.mp4" in result.output
