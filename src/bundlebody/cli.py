@@ -304,18 +304,27 @@ def _read_init_file(path: Path, body, frames: int):
 @app.command()
 def demo(
     out: Path = typer.Option(Path("demo-output"), "--out", help="Output folder."),
+    mocap: bool = typer.Option(False, "--mocap", help="Instead: fit a shipped CMU mocap walk seen by a virtual camera."),
     quiet: bool = typer.Option(False, "--quiet"),
 ) -> None:
-    """Fit the default body model to a short real motion clip (CMU mocap, shipped) seen by a virtual camera
-    with detector-like noise; writes fits.npz, summary.json and demo.png."""
+    """Run the whole pipeline on a shipped real video (Pose2Sim demo, BSD-3): detect, track, fit every person;
+    writes overlay.mp4, contact_sheet.png, summary.json and tracks/<id>/fits.npz. With --mocap: the
+    keypoint-level demo on a CMU walk (fits.npz, summary.json, demo.png)."""
     try:
-        from bundlebody.demo import run_demo
-
         body = load_body(quiet)
-        lines = run_demo(body, out, prior=_default_prior(body, quiet))
-        if not quiet:
-            for line in lines:
-                typer.echo(line)
+        if mocap:
+            from bundlebody.demo import run_demo
+
+            lines = run_demo(body, out, prior=_default_prior(body, quiet))
+            if not quiet:
+                for line in lines:
+                    typer.echo(line)
+            return
+        from importlib import resources
+
+        clip = resources.files("bundlebody.demo_data").joinpath("pose2sim_single_cam01.mp4")
+        with resources.as_file(clip) as video:
+            _fit_video(Path(video), out, "kinetics", "R,P,T", None, None, None, None, None, quiet)
     except BundleBodyError as error:
         _fail(error)
 

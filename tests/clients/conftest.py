@@ -88,7 +88,7 @@ def artifacts() -> Path:
 
 @pytest.fixture(scope="session")
 def demo_fit(tmp_path_factory, anny32) -> Path:
-    """The demo's real fit (``bundlebody demo``): 120 frames of a CMU walk, LM solve."""
+    """The mocap demo's real fit (``bundlebody demo --mocap``): 120 frames of a CMU walk, LM solve."""
     from bundlebody.demo import run_demo
     from bundlebody.prior.files import load_pose_prior
 
@@ -98,13 +98,30 @@ def demo_fit(tmp_path_factory, anny32) -> Path:
 
 
 @pytest.fixture(scope="session")
-def demo_exports(tmp_path_factory, demo_fit, anny32) -> dict[str, Path]:
-    """The demo fit exported as BVH (Y up, cm), GLB, and glTF + bin (every 3rd frame)."""
+def pose2sim_fit(tmp_path_factory, anny32) -> Path:
+    """A real fit of a Pose2Sim clip (the shipped demo video, as ``bundlebody demo`` runs it): detection,
+    tracking, lifter, robust bundle adjustment; the first track's fits file (its first 40 frames)."""
+    from importlib import resources
+
+    from bundlebody.config import PRESETS
+    from bundlebody.fit_video import fit_video
+    from bundlebody.prior.files import load_pose_prior
+
+    out = tmp_path_factory.mktemp("pose2sim")
+    clip = resources.files("bundlebody.demo_data").joinpath("pose2sim_single_cam01.mp4")
+    with resources.as_file(clip) as video:
+        fit_video(Path(video), out, anny32, PRESETS["kinetics"], prior=load_pose_prior("cmu"), max_frames=40)
+    return out / "tracks" / "0" / "fits.npz"
+
+
+@pytest.fixture(scope="session")
+def demo_exports(tmp_path_factory, pose2sim_fit, anny32) -> dict[str, Path]:
+    """A Pose2Sim clip's fit exported as BVH (Y up, cm), GLB, and glTF + bin (every 3rd frame)."""
     from bundlebody.export.api import export_fits
 
     out = tmp_path_factory.mktemp("exports")
     paths = {}
     for fmt, name, kw in (("bvh", "demo.bvh", {}), ("glb", "demo.glb", {}), ("gltf", "demo.gltf", {"decimate": 3})):
-        result = export_fits(demo_fit, fmt, out / name, body_for=lambda clip: anny32, **kw)
+        result = export_fits(pose2sim_fit, fmt, out / name, body_for=lambda clip: anny32, **kw)
         paths[fmt] = result.paths[0]
     return paths

@@ -41,12 +41,12 @@ def _blender_report(blender: str, kind: str, path: Path, out: Path, fps: float, 
     return json.loads(out.read_text())
 
 
-def _expected(demo_fit, body):
+def _expected(pose2sim_fit, body):
     from bundlebody.export.api import load_clip
     from bundlebody.export.root_motion import camera_to_world
     from bundlebody.export.skeleton import skeleton_motion
 
-    clip = load_clip(demo_fit)
+    clip = load_clip(pose2sim_fit)
     skel = skeleton_motion(clip, body, "z")
     with torch.no_grad():
         forward = body.forward(
@@ -81,8 +81,8 @@ def _check_joints(report: dict, clip, skel, std17: np.ndarray, frames: list[int]
           f"vs the body model's forward max {1000 * worst_model:.3f} mm")  # fmt: skip
 
 
-def test_blender_imports_the_bvh(blender, demo_fit, demo_exports, anny32, tmp_path):
-    clip, skel, std17, _ = _expected(demo_fit, anny32)
+def test_blender_imports_the_bvh(blender, pose2sim_fit, demo_exports, anny32, tmp_path):
+    clip, skel, std17, _ = _expected(pose2sim_fit, anny32)
     frames = _frames(clip.frames)
     report = _blender_report(blender, "bvh", demo_exports["bvh"], tmp_path / "bvh.json", clip.fps, frames)
     assert report["scene_fps"] == pytest.approx(clip.fps)
@@ -90,8 +90,8 @@ def test_blender_imports_the_bvh(blender, demo_fit, demo_exports, anny32, tmp_pa
     _check_joints(report, clip, skel, std17, frames, "bvh")
 
 
-def test_blender_imports_the_glb(blender, blender_has_numpy, demo_fit, demo_exports, anny32, tmp_path):
-    clip, skel, std17, vertices = _expected(demo_fit, anny32)
+def test_blender_imports_the_glb(blender, blender_has_numpy, pose2sim_fit, demo_exports, anny32, tmp_path):
+    clip, skel, std17, vertices = _expected(pose2sim_fit, anny32)
     frames = _frames(clip.frames)
     report = _blender_report(blender, "gltf", demo_exports["glb"], tmp_path / "glb.json", clip.fps, frames)
     assert report["keyframes"] == pytest.approx(np.arange(clip.frames, dtype=float))  # time * fps
