@@ -188,6 +188,10 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
     def status(stage: str, done: int, total: int) -> None:
         if quiet:
             return
+        for name, other in list(bars.items()):  # one stage at a time: finish the previous bar first
+            if name != stage:
+                other.close()
+                del bars[name]
         if stage not in bars:
             bars[stage] = tqdm(total=total or None, desc=stage, unit="frame" if stage != "fit" else "track", leave=True)
         bar = bars[stage]

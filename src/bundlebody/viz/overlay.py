@@ -69,7 +69,7 @@ def render_overlay(
                 for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(drawn), format="rgb24")):
                     container.mux(packet)
                 if t in wanted:
-                    thumbs.append(_thumbnail(drawn, 480))
+                    thumbs.append(_thumbnail(drawn, 360))
                 if progress is not None:
                     progress(t)
             for packet in stream.encode():
