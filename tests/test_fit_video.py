@@ -49,3 +49,30 @@ def test_not_a_video_gives_a_one_line_error(tmp_path):
 def test_missing_video(tmp_path):
     result = runner.invoke(app, ["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "o")])
     assert result.exit_code != 0 and "none.mp4" in result.output
+
+
+def _write_video(path, frames: int, size=(320, 240)):
+    import av
+
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = size[0], size[1], "yuv420p"
+        for t in range(frames):
+            image = np.full((size[1], size[0], 3), 40 + 10 * t, np.uint8)  # an empty grey room
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+
+
+@pytest.mark.parametrize("frames", [1, 6])
+def test_video_with_no_people_gives_an_empty_but_valid_result(tmp_path, frames):
+    video = tmp_path / "empty.mp4"
+    _write_video(video, frames)
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(video), "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == frames and summary["tracks"] == []
+    assert (out / "overlay.mp4").exists() and (out / "contact_sheet.png").exists()
+    assert not list(out.rglob("*.tmp*"))
