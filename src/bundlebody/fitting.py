@@ -16,7 +16,7 @@ from bundlebody.config import EnergyWeights, SolverConfig
 from bundlebody.errors import BundleBodyError
 from bundlebody.prior.gmm import GaussianMixture
 from bundlebody.solve.lm import SolveReport, solve_lm
-from bundlebody.solve.problem import BodyParams, Problem, energy, make_problem
+from bundlebody.solve.problem import BodyParams, Problem, energy, make_problem, nearest_valid_frames
 from bundlebody.energy.terms import trajectory_length
 
 SOLVERS = ("lm", "lbfgs", "none")
@@ -85,12 +85,7 @@ def rest_initialisation(body: BodyModel, keypoints: torch.Tensor) -> BodyParams:
 
 def _fill_missing_cameras(camera: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
     """Frames with no detection copy the nearest frame that has one (paper §4: nearest non-skipped frame)."""
-    if not bool(seen.any()):
-        raise BundleBodyError("no frame has any detected keypoint", where="keypoints")
-    idx = torch.nonzero(seen).squeeze(-1)
-    frames = torch.arange(camera.shape[0])
-    nearest = idx[(frames[:, None] - idx[None]).abs().argmin(1)]
-    return camera[nearest].clone()
+    return camera[nearest_valid_frames(seen)].clone()
 
 
 def fit_keypoints(

@@ -42,7 +42,7 @@ from torch import nn
 from bundlebody.body.anny import ANNY_OPTIMISED_BONES
 from bundlebody.body.rotations import rotmat_to_rotvec, sixd_to_rotmat
 from bundlebody.errors import BundleBodyError
-from bundlebody.solve.problem import BodyParams
+from bundlebody.solve.problem import BodyParams, nearest_valid_frames
 
 FORMAT = "bundlebody-lifter"
 VERSION = 1
@@ -261,10 +261,8 @@ class Lifter:
         frames, shapes, usable = self.predict_frames(keypoints)
         if not bool(usable.any()):
             raise BundleBodyError("no frame has two or more detected keypoints", where="keypoints")
-        idx = torch.nonzero(usable).squeeze(-1)
-        T = frames.pose.shape[0]
-        nearest = idx[(torch.arange(T)[:, None] - idx[None]).abs().argmin(1)]
-        shape = shapes[idx].median(0).values
+        nearest = nearest_valid_frames(usable)
+        shape = shapes[usable].median(0).values
         return BodyParams(shape.clone(), frames.pose[nearest].clone(), frames.camera[nearest].clone())
 
 

@@ -103,6 +103,16 @@ class Problem:
         }
 
 
+def nearest_valid_frames(valid: torch.Tensor) -> torch.Tensor:
+    """``(T,)`` bool -> ``(T,)`` int64: each frame's nearest frame where ``valid`` holds (itself if it does;
+    the earlier one on a tie). The paper initialises skipped frames from the nearest non-skipped frame."""
+    idx = torch.nonzero(valid).squeeze(-1)
+    if idx.numel() == 0:
+        raise BundleBodyError("no frame has any detected keypoint", where="keypoints")
+    frames = torch.arange(valid.shape[0])
+    return idx[(frames[:, None] - idx[None]).abs().argmin(1)]
+
+
 def make_problem(
     body: BodyModel,
     keypoints_2d: torch.Tensor,
