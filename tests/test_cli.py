@@ -46,6 +46,7 @@ def test_doctor_reports_body_model_and_cache(anny32):
     result = runner.invoke(app, ["doctor"])
     assert result.exit_code == 0, result.output
     assert "Anny" in result.output and "cache" in result.output
+    assert "[ok] pose prior" in result.output and "lifter" in result.output and "BlazePose" in result.output
 
 
 @pytest.mark.parametrize("solver", ["lm", "none"])

@@ -125,13 +125,23 @@ def doctor() -> None:
         typer.echo("[ok] warp-lang (fast CPU skinning for the full mesh)")
     except ImportError:
         typer.echo("[optional] warp-lang missing: dense torch skinning is used (slower): pip install warp-lang")
-    try:
-        from bundlebody.prior.files import available_priors
+    from bundlebody.prior.files import default_prior_path
 
-        names = available_priors()
-        typer.echo(f"[ok] pose priors: {', '.join(names)}" if names else "[missing] pose prior files")
-    except ImportError:
-        typer.echo("[missing] pose prior: not shipped in this version (E_J off unless --prior PATH)")
+    for name in ("cmu", "cmu_hdm05"):
+        path = default_prior_path(name)
+        licence = "CC BY-SA 3.0, share-alike" if "hdm05" in name else "CMU terms + CC BY 4.0"
+        typer.echo(f"[ok] pose prior {name!r} ({licence})" if path.exists() else f"[missing] pose prior {path}: bundlebody prior fit")
+    from bundlebody.init.lifter import default_lifter_path
+
+    lifter = default_lifter_path()
+    typer.echo(f"[ok] lifter {lifter.name} ({lifter.stat().st_size / 1e6:.1f} MB)" if lifter.exists() else f"[missing] lifter {lifter}: bundlebody init train")
+    from bundlebody.video.models import blazepose_models_ready, models_dir
+
+    if blazepose_models_ready():
+        typer.echo(f"[ok] BlazePose models in {models_dir()} (Apache-2.0)")
+    else:
+        typer.echo(f"[todo] BlazePose models not fetched yet: the first `bundlebody detect` or video `fit` takes them "
+                   f"from the mediapipe==0.10.21 wheel on PyPI into {models_dir()}")  # fmt: skip
     typer.echo("[optional] SMPL-family models: pass your own SMPL/SMPL-H/SMPL-X .pkl or .npz file (never bundled)")
     raise typer.Exit(code=0 if ok else 1)
 
