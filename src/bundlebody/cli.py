@@ -347,57 +347,7 @@ def demo(
 # `bundlebody export`: everything lives in bundlebody.export; this block only parses options and loads the body.
 
 
-@app.command()
-def export(
-    fits: Path = typer.Argument(..., help="A fits.npz written by `bundlebody fit` or `bundlebody demo`."),
-    format: str = typer.Option(..., "--format", help="bvh | gltf | glb | npz | smpl | csv"),
-    out: Optional[Path] = typer.Option(None, "--out", help="Output file (default: next to FITS, e.g. fits.bvh)."),
-    up: Optional[str] = typer.Option(None, "--up", help="World up axis y | z (default y; csv: camera frame; glTF: always y)."),
-    focal: Optional[float] = typer.Option(None, "--focal", help="Assumed focal length, px, for the root depth (default: the image's longest side, 53 degree FOV)."),
-    decimate: int = typer.Option(1, "--decimate", help="Keep every N-th frame (no interpolation, no smoothing)."),
-    model: Optional[Path] = typer.Option(None, "--model", help="The SMPL/SMPL-H/SMPL-X model file a SMPL-family fit used."),
-    quiet: bool = typer.Option(False, "--quiet", help="No output but errors."),
-) -> None:
-    """Export a fit for other tools: BVH, glTF/GLB (skinned animated mesh), npz (project copy; SMPL-style
-    for SMPL-family fits), CSV of 3D keypoints. The root motion comes from the weak-perspective camera and
-    an assumed focal length; nothing is smoothed."""
-    try:
-        import torch
-
-        from bundlebody.export.api import export_fits
-
-        def body_for(clip):
-            if clip.body_model == "anny":
-                return load_body(quiet)
-            if clip.body_model.startswith("smpl"):
-                if model is None:
-                    raise BundleBodyError(
-                        f"this fit used {clip.body_model!r}: pass its model file with --model PATH", where="--model"
-                    )
-                from bundlebody.body.smpl import SmplBody
-
-                body = SmplBody(model, num_betas=int(clip.shape.shape[0]), dtype=torch.float64)
-                if body.name != clip.body_model:
-                    raise BundleBodyError(f"{model} is {body.name!r}, the fit used {clip.body_model!r}", where="--model")
-                return body
-            raise BundleBodyError(f"unknown body model {clip.body_model!r}", where=str(clip.path))
-
-        result = export_fits(fits, format, out, up, focal, decimate, body_for)
-        if not quiet:
-            for note in result.notes:
-                typer.echo(f"note: {note}", err=True)
-            for path in result.paths:
-                typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
-    except BundleBodyError as error:
-        _fail(error)
-
-
-# ------------------------------------------------------------------------------------------ view / report
-# `bundlebody view` and `bundlebody report`: everything lives in bundlebody.viz.viewer / bundlebody.viz.report;
-# this block only parses options and loads the body model the mesh needs.
-
-
-def _view_body_for(model: Optional[Path], quiet: bool):
+def _body_for_fits(model: Optional[Path], quiet: bool):
     """The body model a clip was fitted with (Anny, or the SMPL-family file given with --model), loaded once."""
     loaded: dict = {}
 
@@ -426,6 +376,40 @@ def _view_body_for(model: Optional[Path], quiet: bool):
 
 
 @app.command()
+def export(
+    fits: Path = typer.Argument(..., help="A fits.npz written by `bundlebody fit` or `bundlebody demo`."),
+    format: str = typer.Option(..., "--format", help="bvh | gltf | glb | npz | smpl | csv"),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output file (default: next to FITS, e.g. fits.bvh)."),
+    up: Optional[str] = typer.Option(None, "--up", help="World up axis y | z (default y; csv: camera frame; glTF: always y)."),
+    focal: Optional[float] = typer.Option(None, "--focal", help="Assumed focal length, px, for the root depth (default: the image's longest side, 53 degree FOV)."),
+    decimate: int = typer.Option(1, "--decimate", help="Keep every N-th frame (no interpolation, no smoothing)."),
+    model: Optional[Path] = typer.Option(None, "--model", help="The SMPL/SMPL-H/SMPL-X model file a SMPL-family fit used."),
+    quiet: bool = typer.Option(False, "--quiet", help="No output but errors."),
+) -> None:
+    """Export a fit for other tools: BVH, glTF/GLB (skinned animated mesh), npz (project copy; SMPL-style
+    for SMPL-family fits), CSV of 3D keypoints. The root motion comes from the weak-perspective camera and
+    an assumed focal length; nothing is smoothed."""
+    try:
+        from bundlebody.export.api import export_fits
+
+        result = export_fits(fits, format, out, up, focal, decimate, _body_for_fits(model, quiet))
+        if not quiet:
+            for note in result.notes:
+                typer.echo(f"note: {note}", err=True)
+            for path in result.paths:
+                typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    except BundleBodyError as error:
+        _fail(error)
+
+
+# ------------------------------------------------------------------------------------------ view / report
+# `bundlebody view` and `bundlebody report`: everything lives in bundlebody.viz.viewer / bundlebody.viz.report;
+# this block only parses options and loads the body model the mesh needs.
+
+
+
+
+@app.command()
 def view(
     fits: list[Path] = typer.Argument(..., help="One or more fits.npz files; each is a track in its own colour."),
     video: Optional[Path] = typer.Option(
@@ -449,7 +433,7 @@ def view(
         from bundlebody.viz.viewer import write_viewer
 
         result = write_viewer(
-            fits, out, _view_body_for(model, quiet), mesh=not no_mesh, decimate=decimate, focal=focal,
+            fits, out, _body_for_fits(model, quiet), mesh=not no_mesh, decimate=decimate, focal=focal,
             max_frames=max_frames, video=video,
         )  # fmt: skip
         if not quiet:
