@@ -183,3 +183,23 @@ def test_bad_field_names_file_and_camera(tmp_path, shared_data):
     assert str(path) in str(info.value)
     with pytest.raises(BundleBodyError, match="cannot read"):
         read_qualisys_calibration(tmp_path / "missing.qca.txt")
+
+
+@pytest.mark.slow
+def test_pose2sim_check_end_to_end(shared_data, tmp_path):
+    """The whole check on the first frames of the single-person demo (BlazePose on 4 views, one cam01 fit)."""
+    from bundlebody.eval.pose2sim_check import run_check
+
+    root = shared_data / "videos" / "pose2sim"
+    if not (root / "Demo_SinglePerson").exists():
+        pytest.skip("no Pose2Sim demo")
+    result = run_check("single", tmp_path, root, max_frames=12)
+    ref = result["reference"]
+    assert ref["frames"] == 12 and ref["people_per_frame_mean"] >= 1
+    assert ref["median_reprojection_px"] < 25
+    matched = [t for t in result["tracks"] if t["status"] == "matched"]
+    assert matched
+    for t in matched:
+        for row in ("init", "ba"):
+            assert 0 < t["body"][row]["pa_mpjpe_mm"] < 300
+    assert (tmp_path / "single" / "detections_12" / "cam01.npz").exists()

@@ -91,8 +91,9 @@ def default_data_root() -> Path:
 # ---------------------------------------------------------------------------------------------------------
 
 
-def cached_detections(video: Path, path: Path, detector=None, status: Callable[[str], None] | None = None):
-    """The video's detections: read from ``path`` if it exists, else detected (BlazePose) and written there.
+def cached_detections(video: Path, path: Path, detector=None, status: Callable[[str], None] | None = None, stop: int | None = None):
+    """The video's detections (frames ``< stop``): read from ``path`` if it exists, else detected (BlazePose)
+    and written there.
 
     Returns a :class:`bundlebody.io.keypoints.KeypointSequence`.
     """
@@ -102,7 +103,7 @@ def cached_detections(video: Path, path: Path, detector=None, status: Callable[[
         return read_detections(path)[1]
     if status:
         status(f"detecting {video}")
-    sequence = detect_video(video, detector if detector is not None else make_detector("blazepose"))
+    sequence = detect_video(video, detector if detector is not None else make_detector("blazepose"), stop=stop)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_detections(path, sequence)
     return sequence
@@ -371,7 +372,7 @@ def run_check(
 ) -> dict:
     """Run the check on one demo clip (``"single"`` or ``"multi"``); caches in ``work/<clip>``.
 
-    ``max_frames``: only the first frames (for a quick test; detections still cover the whole clip).
+    ``max_frames``: only the first frames (a quick test; cached apart, in ``detections_<N>`` and ``fit_<N>``).
     ``refit``: fit cam01 again even if ``work/<clip>/fit/summary.json`` exists.
 
     Returns a JSON-ready dict: the reference's quality (``reference``), per track scores (``tracks``) and
@@ -388,9 +389,8 @@ def run_check(
         raise BundleBodyError("Pose2Sim demo folder not found", where=str(folder))
     work = Path(work) / clip
     videos = [folder / "videos" / f"{v}.mp4" for v in VIEWS]
-    sequences = [cached_detections(video, work / "detections" / f"{v}.npz", status=status) for v, video in zip(VIEWS, videos)]
-    if max_frames is not None:
-        sequences = [_head(s, max_frames) for s in sequences]
+    det_dir = work / ("detections" if max_frames is None else f"detections_{max_frames}")
+    sequences = [cached_detections(video, det_dir / f"{v}.npz", status=status, stop=max_frames) for v, video in zip(VIEWS, videos)]
     infos = [probe(video) for video in videos]
     sizes = [(int(i.width), int(i.height)) for i in infos]
     cameras = clip_cameras(folder, sizes)
@@ -398,7 +398,7 @@ def run_check(
 
     fit_dir = work / "fit" if max_frames is None else work / f"fit_{max_frames}"
     if refit or not (fit_dir / "summary.json").exists():
-        _fit_cam01(videos[0], work / "detections" / "cam01.npz", fit_dir, max_frames, status)
+        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status)
     summary = json.loads((fit_dir / "summary.json").read_text())
 
     tracks = []
@@ -461,12 +461,3 @@ def run_check(
     return {"clip": clip, "folder": str(folder), "fit_dir": str(fit_dir), "joints": "12 body joints (COCO 5-16)",
             "reference": ref, "tracks": tracks, "clip_scores": clip_scores}  # fmt: skip
 
-
-def _head(sequence, frames: int):
-    from bundlebody.io.keypoints import KeypointSequence
-
-    if sequence.num_frames <= frames:
-        return sequence
-    return KeypointSequence(keypoints=sequence.keypoints[:frames], scores=sequence.scores[:frames],
-                            people=sequence.people[:frames], image_size=sequence.image_size,
-                            fps=sequence.fps, source=sequence.source)  # fmt: skip
