@@ -145,3 +145,50 @@ def test_corrupt_cache_file_gives_a_clear_error(tmp_path):
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
     assert result.returncode != 0
     assert "BundleBodyError" in result.stderr and str(cache / "anny") in result.stderr
+
+
+@pytest.mark.parametrize("shape_values", [[0.0] * 6, [0.3, -0.2, 0.1, 0.5, -0.4, 0.2], [2.5, -3.0, 1.7, -0.8, 4.0, -2.2]])
+def test_closed_form_shape_derivatives_equal_forward_mode_autodiff(anny64, shape_values):
+    """The rig's shape derivatives (closed form) against forward-mode autodiff through Anny's own phenotype
+    code; shape 0 puts every slider exactly on an anchor (0.5), where the cell convention matters."""
+    import functools
+
+    from bundlebody.body.rig import build_keypoint_rig
+
+    shape = torch.tensor(shape_values, dtype=torch.float64)
+    fast = anny64.keypoint_rig(shape, "coco17", shape_derivatives=True)
+    basis = anny64._rig_basis("coco17")
+    autodiff = build_keypoint_rig(
+        functools.partial(anny64._rig_inputs, basis), shape, anny64._optimised_index, fast.model_to_camera, fast.names
+    )
+    assert (fast.heads - autodiff.heads).abs().max() < 1e-14
+    assert (fast.offsets - autodiff.offsets).abs().max() < 1e-14
+    # roma's own derivative of the polar rotation is damped (1/t -> t / (t^2 + 1e-10)): a 1e-10 relative gap
+    torch.testing.assert_close(fast.d_heads, autodiff.d_heads, rtol=0, atol=1e-9)
+    torch.testing.assert_close(fast.d_offsets, autodiff.d_offsets, rtol=0, atol=1e-9)
+
+
+def test_rest_orientation_derivative_matches_central_differences(anny64):
+    from bundlebody.body.anny import _blendshape_coefficients, _rest_orientations, _rest_orientations_and_derivatives
+
+    m = anny64._anny64
+    shape = torch.tensor([0.3, -0.2, 0.1, 0.5, -0.4, 0.2], dtype=torch.float64)
+    coeffs = _blendshape_coefficients(m, torch.sigmoid(shape)[None])[0]
+    direction = torch.randn(2, coeffs.shape[0], generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 0.1
+    R, dR = _rest_orientations_and_derivatives(m, coeffs, direction)
+    assert (R - _rest_orientations(m, coeffs)).abs().max() < 1e-15
+    # central differences of the SVD-based polar rotation (Anny's default, Horn's method, is only 1e-12 exact
+    # per entry); some rest matrices are nearly degenerate, so the steps must be small (error ~ 2e3 h^2)
+    import roma
+
+    basis = m.bone_orientation_blendshapes.to(torch.float64)
+    template = m.bone_template_orientation_matrices.to(torch.float64)
+
+    def polar(c):
+        return roma.special_procrustes(template + torch.einsum("a,afij->fij", c, basis), method="svd")[1:]
+
+    h = 1e-6
+    for s in range(2):
+        fd = (polar(coeffs + h * direction[s]) - polar(coeffs - h * direction[s])) / (2 * h)
+        torch.testing.assert_close(dR[s, 1:], fd, rtol=0, atol=2e-8)
+    assert dR[:, 0].abs().max() == 0  # Anny's root keeps the identity rest orientation

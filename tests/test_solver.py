@@ -212,7 +212,8 @@ def test_prior_adds_its_curvature_to_the_pose_blocks(anny32, prior) -> None:
     _, grad, curv = prior.nll_gradient_curvature(params.pose[:, 1:].reshape(T, -1))
     lam = problem.weights.lambda_J
     dD = with_prior.diagonal - without.diagonal
-    torch.testing.assert_close(dD[:, 3 : 3 * B, 3 : 3 * B], lam * curv, rtol=1e-12, atol=1e-15)
+    rounding = 1e-14 * with_prior.diagonal.abs().max().item()  # dD is a difference of two sums of that size
+    torch.testing.assert_close(dD[:, 3 : 3 * B, 3 : 3 * B], lam * curv, rtol=1e-12, atol=rounding)
     dD[:, 3 : 3 * B, 3 : 3 * B] = 0
     assert dD.abs().max().item() == 0.0
     d_grad = with_prior.gradient_frames - without.gradient_frames

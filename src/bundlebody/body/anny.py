@@ -177,6 +177,7 @@ class AnnyBody:
             self.keypoint_sets[keypoint_set],
             shape_derivatives=shape_derivatives,
             differentiable=differentiable,
+            with_tangents=functools.partial(self._rig_inputs_with_tangents, basis),
         )
         return rig  # float64, as computed: callers cast with ``rig.to(dtype)`` where they want to
 
@@ -237,31 +238,75 @@ class AnnyBody:
 
     def _rig_inputs(self, basis: dict[str, torch.Tensor], shape: torch.Tensor) -> LbsRigInputs:
         """LbsRigInputs of the full skeleton for unconstrained ``shape (6,)`` (float64, differentiable)."""
+        coeffs = _blendshape_coefficients(self._anny64, torch.sigmoid(shape)[None])[0]  # (A,)
+        return self._rig_inputs_at(basis, coeffs, _rest_orientations(self._anny64, coeffs))[0]
+
+    def _rig_inputs_with_tangents(
+        self, basis: dict[str, torch.Tensor], shape: torch.Tensor
+    ) -> tuple[LbsRigInputs, torch.Tensor, torch.Tensor]:
+        """LbsRigInputs at ``shape (6,)`` and their exact derivatives by the shape, in closed form:
+        ``(inputs, d reference_heads (S, F, 3), d point_offsets (S, K, F, 3))`` (see ``rig.RigInputsWithTangents``).
+
+        Forward-mode autodiff through Anny's phenotype code gives the same numbers about 4x slower
+        (it is many tiny operations); the tests compare both.
+        """
         m = self._anny64
-        coeffs = _blendshape_coefficients(m, torch.sigmoid(shape)[None])[0]  # (A,)
-        heads = m.template_bone_heads.to(torch.float64) + torch.einsum(
-            "a,afx->fx", coeffs, m.bone_heads_blendshapes.to(torch.float64)
-        )
-        rest_R = _rest_orientations(m, coeffs)  # (F, 3, 3)
-        U = m.reference_bone_orientations.to(torch.float64)
+        coeffs, d_coeffs = _blendshape_coefficients_and_derivatives(m, self.shape_names, shape)
+        rest_R, d_rest_R = _rest_orientations_and_derivatives(m, coeffs, d_coeffs)
+        inputs, tangents = self._rig_inputs_at(basis, coeffs, rest_R, d_coeffs, d_rest_R)
+        assert tangents is not None
+        return inputs, tangents[0], tangents[1]
+
+    def _rig_inputs_at(
+        self,
+        basis: dict[str, torch.Tensor],
+        coeffs: torch.Tensor,
+        rest_R: torch.Tensor,
+        d_coeffs: torch.Tensor | None = None,
+        d_rest_R: torch.Tensor | None = None,
+    ) -> tuple[LbsRigInputs, tuple[torch.Tensor, torch.Tensor] | None]:
+        """LbsRigInputs from blendshape coefficients ``(A,)`` and rest orientations ``(F, 3, 3)``; with their
+        tangents ``d_coeffs (S, A)`` and ``d_rest_R (S, F, 3, 3)`` also the inputs' tangents (``q`` and ``r``
+        are bilinear in coefficients and orientations, so each tangent is two products)."""
+        m = self._anny64
+        f64 = torch.float64
+        heads_basis = m.bone_heads_blendshapes.to(f64)
+        heads = m.template_bone_heads.to(f64) + torch.einsum("a,afx->fx", coeffs, heads_basis)
+        U = m.reference_bone_orientations.to(f64)
         A_rest_to_ref = U @ rest_R.transpose(-1, -2)  # (F, 3, 3)
         # Reference heads: q_c = q_p + A_p (h_c - h_p), A_0 taken as I (Anny's kinematics), i.e. the sum of
         # the rotated bone offsets along each bone's path from the root: one product with the path matrix.
         parents = self.bone_parents
-        A_chain = torch.cat([torch.eye(3, dtype=torch.float64)[None], A_rest_to_ref[1:]], 0)
+        A_chain = torch.cat([torch.eye(3, dtype=f64)[None], A_rest_to_ref[1:]], 0)
         par = self._parent_index
-        offsets_ref = (A_chain[par] @ (heads - heads[par])[..., None]).squeeze(-1)  # (F, 3); root row is 0
+        bone_vectors = heads - heads[par]  # (F, 3); root row is 0
+        offsets_ref = (A_chain[par] @ bone_vectors[..., None]).squeeze(-1)
         q = self._path_matrix @ offsets_ref
         c_kc = basis["point_weights"]
         if "bone_points" in basis:  # keypoints at bone heads: c = 1 on the bone, no offset
-            offsets = torch.zeros(*c_kc.shape, 3, dtype=torch.float64)
+            lever = None
+            offsets = torch.zeros(*c_kc.shape, 3, dtype=f64)
         else:
             p_kc = basis["moments0"] + torch.einsum("a,akfx->kfx", coeffs, basis["moments"])
             # r_kc = U_c R_c^T (p_kc - c_kc h_c): the skinning transform's linear part is M_c U_c R_c^T.
-            offsets = torch.einsum("fxy,kfy->kfx", A_rest_to_ref, p_kc - c_kc[..., None] * heads[None])
+            lever = p_kc - c_kc[..., None] * heads[None]
+            offsets = torch.einsum("fxy,kfy->kfx", A_rest_to_ref, lever)
         # Only head differences enter the chain; put the root's head at the rig's origin.
-        q = q - q[0]
-        return LbsRigInputs(parents=parents, reference_heads=q, point_weights=c_kc, point_offsets=offsets)
+        inputs = LbsRigInputs(parents=parents, reference_heads=q - q[0], point_weights=c_kc, point_offsets=offsets)
+        if d_coeffs is None or d_rest_R is None:
+            return inputs, None
+        d_heads = torch.einsum("sa,afx->sfx", d_coeffs, heads_basis)
+        d_A = U @ d_rest_R.transpose(-1, -2)  # (S, F, 3, 3)
+        d_A_chain = torch.cat([torch.zeros_like(d_A[:, :1]), d_A[:, 1:]], 1)
+        d_vectors = d_heads - d_heads[:, par]
+        d_offsets_ref = (d_A_chain[:, par] @ bone_vectors[..., None]).squeeze(-1) + (A_chain[par] @ d_vectors[..., None]).squeeze(-1)
+        d_q = torch.einsum("cf,sfx->scx", self._path_matrix, d_offsets_ref)
+        if lever is None:
+            d_offsets = torch.zeros(d_coeffs.shape[0], *offsets.shape, dtype=f64)
+        else:
+            d_lever = torch.einsum("sa,akfx->skfx", d_coeffs, basis["moments"]) - c_kc[..., None] * d_heads[:, None]
+            d_offsets = torch.einsum("sfxy,kfy->skfx", d_A, lever) + torch.einsum("fxy,skfy->skfx", A_rest_to_ref, d_lever)
+        return inputs, (d_q - d_q[:, :1], d_offsets)
 
 
 def _path_matrix(parents: tuple[int, ...]) -> torch.Tensor:
@@ -280,6 +325,63 @@ def _blendshape_coefficients(m, phenotypes: torch.Tensor) -> torch.Tensor:
     """Anny's phenotype -> blendshape coefficients (no local changes, no facial actions)."""
     empty = torch.zeros(phenotypes.shape[0], 0, dtype=phenotypes.dtype)
     return m._get_phenotype_blendshape_coefficients(phenotypes, empty, empty).to(torch.float64)
+
+
+def _blendshape_coefficients_and_derivatives(
+    m, labels: tuple[str, ...], shape: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Blendshape coefficients ``(A,)`` at unconstrained ``shape (S,)`` and their exact derivatives ``(S, A)``.
+
+    Anny's phenotype weights are piecewise linear in each slider (linear interpolation between anchors)
+    and the coefficients are products of one weight per slider, so along one slider the coefficients are
+    exactly linear inside an anchor cell. The derivative by slider i is therefore the divided difference
+    to a probe point halfway to the farther edge of the cell that holds the slider (the cell Anny's own
+    autograd uses: ``searchsorted(side="left")``), exact up to rounding; one batched call evaluates all.
+    """
+    import bisect
+
+    p = torch.sigmoid(shape.to(torch.float64))
+    S = p.shape[0]
+    probes = p.expand(S + 1, S).clone()
+    steps, clamped = [], []
+    for i, (label, value) in enumerate(zip(labels, p.tolist())):
+        anchors = m.anchors[label].tolist()
+        clamped.append(not anchors[0] <= value <= anchors[-1])  # Anny clamps: the slider has no effect there
+        value = min(max(value, anchors[0]), anchors[-1])
+        k = min(max(bisect.bisect_left(anchors, value), 1), len(anchors) - 1)
+        lower, upper = anchors[k - 1], anchors[k]
+        target = (value + lower) / 2 if value - lower >= upper - value else (value + upper) / 2
+        steps.append(target - value)
+        probes[i + 1, i] = target
+    c = _blendshape_coefficients(m, probes)  # (S + 1, A)
+    d_native = (c[1:] - c[0]) / torch.tensor(steps, dtype=torch.float64)[:, None]
+    d_native[torch.tensor(clamped, dtype=torch.bool)] = 0.0
+    return c[0], d_native * (p * (1 - p))[:, None]
+
+
+def _rest_orientations_and_derivatives(m, coeffs: torch.Tensor, d_coeffs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rest orientations ``(F, 3, 3)`` (as ``_rest_orientations``) and their derivatives ``(S, F, 3, 3)``
+    along the coefficient tangents ``d_coeffs (S, A)``.
+
+    ``R`` is the rotation of the polar decomposition of ``M`` (special Procrustes). With the signed SVD
+    ``M = U' diag(s') V^T`` and ``R = U' V^T``, a change ``dM`` gives ``dR = U' W V^T`` with the skew
+    ``W_ij = (X_ij - X_ji) / (s'_i + s'_j)``, ``X = U'^T dM V``.
+    """
+    f64 = torch.float64
+    R = _rest_orientations(m, coeffs)  # the values exactly as the derivative-free path computes them
+    basis = m.bone_orientation_blendshapes.to(f64)
+    M = m.bone_template_orientation_matrices.to(f64) + torch.einsum("a,afij->fij", coeffs, basis)
+    dM = torch.einsum("sa,afij->sfij", d_coeffs, basis)
+    U, sv, Vh = torch.linalg.svd(M)
+    sign = torch.sign(torch.linalg.det(U @ Vh))  # -1 where the nearest orthogonal matrix is a reflection
+    U = torch.cat([U[..., :2], U[..., 2:] * sign[:, None, None]], -1)
+    sv = torch.cat([sv[:, :2], sv[:, 2:] * sign[:, None]], -1)
+    X = U.transpose(-1, -2) @ dM @ Vh.transpose(-1, -2)  # (S, F, 3, 3)
+    W = (X - X.transpose(-1, -2)) / (sv[:, :, None] + sv[:, None, :])  # diagonal: 0 / (2 s) = 0
+    dR = U @ W @ Vh
+    if m.root_identity_orientation:
+        dR = torch.cat([torch.zeros_like(dR[:, :1]), dR[:, 1:]], 1)
+    return R, dR
 
 
 def _rest_orientations(m, coeffs: torch.Tensor) -> torch.Tensor:

@@ -49,12 +49,15 @@ def fold_to_optimised(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Fold every non-optimised bone into its nearest optimised ancestor (exact: it keeps its reference orientation).
 
+    The fold is linear in ``(reference_heads, point_offsets)`` for fixed weights, so those two may carry
+    leading batch dimensions (``(..., F, 3)`` and ``(..., K, F, 3)``): shape derivatives fold the same way.
+
     Args:
         inputs: the full-skeleton rig inputs.
         optimised: indices (into the full skeleton) of the optimised bones; ``optimised[0]`` must be the root.
 
     Returns:
-        ``parents (B,)`` int64, ``heads (B, 3)``, ``weights (K, B)``, ``offsets (K, B, 3)``.
+        ``parents (B,)`` int64, ``heads (..., B, 3)``, ``weights (K, B)``, ``offsets (..., K, B, 3)``.
     """
     parents = list(inputs.parents)
     if parents[optimised[0]] != -1:
@@ -68,16 +71,21 @@ def fold_to_optimised(
     q = inputs.reference_heads
     owner_t = torch.tensor(owner, dtype=torch.long)
     # r_ka += r_kc + c_kc (q_c - q_a) for every bone c owned by a.
-    lever = q - q[owner_t]  # (F, 3)
-    contrib = inputs.point_offsets + inputs.point_weights[..., None] * lever[None]
+    lever = q - q[..., owner_t, :]  # (..., F, 3)
+    contrib = inputs.point_offsets + inputs.point_weights[..., None] * lever[..., None, :, :]
     slot_of = torch.tensor([slot[o] for o in owner], dtype=torch.long)
     K, B = inputs.point_weights.shape[0], len(optimised)
     weights = inputs.point_weights.new_zeros(K, B).index_add(1, slot_of, inputs.point_weights)
-    offsets = contrib.new_zeros(K, B, 3).index_add(1, slot_of, contrib)
+    offsets = contrib.new_zeros(*contrib.shape[:-2], B, 3).index_add(-2, slot_of, contrib)
     reduced_parents = torch.tensor(
         [-1 if parents[b] == -1 else slot[owner[parents[b]]] for b in optimised], dtype=torch.long
     )
-    return reduced_parents, q[list(optimised)], weights, offsets
+    return reduced_parents, q[..., list(optimised), :], weights, offsets
+
+
+RigInputsWithTangents = Callable[[torch.Tensor], tuple[LbsRigInputs, torch.Tensor, torch.Tensor]]
+"""``shape (S,)`` -> (rig inputs, ``d reference_heads / d shape (S, F, 3)``, ``d point_offsets / d shape
+(S, K, F, 3)``): a model's own closed-form shape derivatives of its rig inputs (weights don't depend on shape)."""
 
 
 def build_keypoint_rig(
@@ -88,12 +96,14 @@ def build_keypoint_rig(
     names: tuple[str, ...],
     shape_derivatives: bool = True,
     differentiable: bool = False,
+    with_tangents: RigInputsWithTangents | None = None,
 ) -> KeypointRig:
     """Evaluate a model's rig inputs at ``shape (S,)``, fold them, and (optionally) differentiate by the shape.
 
-    The shape derivatives are taken by forward-mode autodiff through ``rig_inputs``, which only touches
-    the small per-(keypoint, bone) tensors, never the mesh. With ``differentiable=True`` the rig's tensors
-    instead keep their autograd graph back to ``shape`` (for autograd-based solvers and tests).
+    The shape derivatives come from ``with_tangents`` when the model has them in closed form, else from
+    forward-mode autodiff through ``rig_inputs``; either way only the small per-(keypoint, bone) tensors
+    are touched, never the mesh. With ``differentiable=True`` the rig's tensors instead keep their
+    autograd graph back to ``shape`` (for autograd-based solvers and tests).
     """
     if differentiable:
         parents, heads, weights, offsets = fold_to_optimised(rig_inputs(shape), optimised)
@@ -103,6 +113,13 @@ def build_keypoint_rig(
         with torch.no_grad():
             parents, heads, weights, offsets = fold_to_optimised(rig_inputs(shape), optimised)
         d_heads = d_offsets = None
+    elif with_tangents is not None:
+        with torch.no_grad():
+            inputs, dq, dr = with_tangents(shape)
+            parents, heads, weights, offsets = fold_to_optimised(inputs, optimised)
+            tangents = LbsRigInputs(inputs.parents, dq, inputs.point_weights, dr)
+            _, d_heads, _, d_offsets = fold_to_optimised(tangents, optimised)  # (S, B, 3), (S, K, B, 3)
+        d_heads, d_offsets = d_heads.permute(1, 2, 0), d_offsets.permute(1, 2, 3, 0)
     else:
 
         def folded(s: torch.Tensor):
