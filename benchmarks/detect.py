@@ -1,4 +1,5 @@
-"""People found per frame and detector speed of the BlazePose backend on the real test videos.
+"""People found per frame and detector speed of the BlazePose backend (and of the opt-in YOLO11-pose one,
+when ``pip install 'bundlebody[yolo]'`` is installed) on the real test videos.
 
 Videos (../shared/data/videos, see its README): Pose2Sim Demo_MultiPerson cam01 (1088x1920, 3 people
 present in every frame: the subject, a woman walking through, a small bystander), Sports2D demo.mp4
@@ -8,7 +9,9 @@ OpenCV vtest.avi (768x576, 2-8 small pedestrians). The first ``--frames`` frames
 Configurations (rows): ``full frame`` (the detector sees only the whole frame: MediaPipe's own
 behaviour), ``tiles 0.6`` (the default small-people pass: the full frame plus overlapping tiles of 0.6 x
 the short side), ``tiles 0.6+0.35`` (a second, finer grid), and each of the tiled ones with
-``propagate`` (the previous frame's people re-run through the landmark model).
+``propagate`` (the previous frame's people re-run through the landmark model). With the ``yolo`` extra
+installed, also ``yolo 640`` and ``yolo 1280`` (YOLO11n-pose at that input size, 1 torch thread; its
+weights are AGPL-3.0).
 
 Columns: mean / max people per frame, detector wall and process-CPU ms per frame (decoding excluded,
 one LiteRT thread), detector and landmark-model runs per frame, and the number of tracks the
@@ -31,7 +34,7 @@ import numpy as np  # noqa: E402
 
 from bundlebody.video.blazepose import DEFAULT_TILES, SMALL_PEOPLE_TILES, BlazePoseDetector  # noqa: E402
 from bundlebody.video.decode import iter_frames, probe  # noqa: E402
-from bundlebody.video.detect import detections_to_sequence  # noqa: E402
+from bundlebody.video.detect import detections_to_sequence, make_detector  # noqa: E402
 from bundlebody.video.track import track_people  # noqa: E402
 
 VIDEOS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "videos"
@@ -47,10 +50,19 @@ CONFIGS = {
     "tiles 0.6+0.35": dict(tiles=SMALL_PEOPLE_TILES),
     "tiles 0.6+0.35 +propagate": dict(tiles=SMALL_PEOPLE_TILES, propagate=True),
 }
+try:
+    from bundlebody.video.yolo import yolo_available
+except ImportError:  # an older checkout
+    yolo_available = lambda: False  # noqa: E731
+if yolo_available():
+    CONFIGS["yolo 640"] = dict(backend="yolo", imgsz=640)
+    CONFIGS["yolo 1280"] = dict(backend="yolo", imgsz=1280)
 
 
 def run(path: Path, frames: int, options: dict) -> dict:
-    detector = BlazePoseDetector(**options)
+    options = dict(options)
+    backend = options.pop("backend", "blazepose")
+    detector = BlazePoseDetector(**options) if backend == "blazepose" else make_detector(backend, **options)
     found, wall, cpu = [], 0.0, 0.0
     for index, frame in enumerate(iter_frames(path, 0, frames)):
         w0, c0 = time.perf_counter(), time.process_time()
@@ -67,8 +79,8 @@ def run(path: Path, frames: int, options: dict) -> dict:
         "people_max": int(counts.max()),
         "wall_ms": 1000 * wall / n,
         "cpu_ms": 1000 * cpu / n,
-        "detector_runs": detector.stats["detector_runs"] / n,
-        "landmark_runs": detector.stats["landmark_runs"] / n,
+        "detector_runs": detector.stats.get("detector_runs", n) / n,
+        "landmark_runs": detector.stats.get("landmark_runs", 0) / n,
         "tracks": len(tracks),
         "track_lengths": [t.length for t in tracks],
     }
