@@ -220,6 +220,14 @@ class RigJacobians:
     posed: RigPose
 
 
+def _levi_civita(dtype: torch.dtype) -> torch.Tensor:
+    """``(3, 3, 3)`` eps_{imn}: (a x b)_i = eps_{imn} a_m b_n."""
+    eps = torch.zeros(3, 3, 3, dtype=dtype)
+    eps[0, 1, 2] = eps[1, 2, 0] = eps[2, 0, 1] = 1.0
+    eps[0, 2, 1] = eps[2, 1, 0] = eps[1, 0, 2] = -1.0
+    return eps
+
+
 def subtree_matrix(parents: torch.Tensor) -> torch.Tensor:
     """``(B, B)`` with ``[a, b] = 1`` when bone b is in the subtree of bone a (itself included)."""
     B = parents.shape[0]
@@ -248,14 +256,11 @@ def rig_jacobians(
     Csum = S @ w.T  # (B, K)
     lever = Y - Csum[None, :, :, None] * posed.heads[:, :, None, :]  # (T, B, K, 3)
     axes = posed.pre_orientations @ so3_right_jacobian(pose)  # (T, B, 3, 3): column j = omega_j
-    # d x_k / d theta_{a,j} = omega_{a,j} x lever_{a,k} = -[lever]_x omega.
-    # cross(omega, l) written out for all (a, j, k) at once.
-    o = axes.transpose(-1, -2)  # (T, B, j, 3)
-    l = lever  # (T, B, K, 3)
-    ox, oy, oz = o[..., 0][:, :, None], o[..., 1][:, :, None], o[..., 2][:, :, None]  # (T, B, 1, j)
-    lx, ly, lz = l[..., 0][..., None], l[..., 1][..., None], l[..., 2][..., None]  # (T, B, K, 1)
-    cross = torch.stack((oy * lz - oz * ly, oz * lx - ox * lz, ox * ly - oy * lx), dim=-2)  # (T, B, K, 3, j)
-    d_pose = cross.permute(0, 2, 3, 1, 4)  # (T, K, 3, B, j)
+    # d x_k / d theta_{a,j} = omega_{a,j} x lever_{a,k} = sum_n lever_n A_{n, :, j} with A_{n,i,j} =
+    # eps_{imn} omega_{j,m}: one batched product over (frame, bone), then the (T, K, 3, B, j) layout.
+    A = torch.einsum("imn,tbmj->tbnij", _levi_civita(dtype), axes)  # (T, B, 3, 3, 3)
+    T, B, K = lever.shape[:3]
+    d_pose = torch.bmm(lever.reshape(T * B, K, 3), A.reshape(T * B, 3, 9)).reshape(T, B, K, 3, 3).permute(0, 2, 3, 1, 4)
     eye = torch.eye(3, dtype=dtype)
     d_translation = w.sum(1)[:, None, None] * eye
     d_shape = None

@@ -103,6 +103,72 @@ class _Accumulator:
             self.C[:-1].baddbmm_(Pw.transpose(1, 2), Bd, alpha=-1.0)
             self._shape_terms(Bd, d, w)
 
+    def keypoint_terms(
+        self,
+        P: torch.Tensor,
+        Q: torch.Tensor,
+        cam: torch.Tensor,
+        s: torch.Tensor,
+        unary3: tuple[torch.Tensor, torch.Tensor],
+        unary2: tuple[torch.Tensor, torch.Tensor],
+        pair3: tuple[torch.Tensor, torch.Tensor],
+        pair2: tuple[torch.Tensor, torch.Tensor],
+    ) -> None:
+        """Every keypoint term at once, on the rows of the 3D keypoints ``X (T, r = 3K)``.
+
+        ``P (T, r, 3B)`` and ``Q (T, r, S)`` are d X / d pose and d X / d shape. A 2D row ``x = s X_xy + t``
+        is the same row scaled by ``s``, plus the camera columns ``cam (T, r, 3)`` = d x / d [s, tx, ty]
+        (zero on z rows), so 2D terms come in the same ``(T, r)`` layout (zero on z rows) and the pose block
+        of all terms together is one product with ``r`` rows (``s^2 W2`` folded into the row weights).
+        Each term is ``(d, w)``: ``rho'`` and curvature weights, energy weights folded in; unary ``(T, r)``
+        (3D: E_I, 2D: E_R), pair ``(T-1, r)`` for ``row(z_t) - row(z_t-1)`` (E_T's 3D and 2D parts).
+        A frame's rows enter its own block with weight ``unary + pair before + pair after``.
+        """
+        T, _, nb = P.shape
+        S = Q.shape[-1]
+        W3, G3 = unary3[1].clone(), unary3[0].clone()
+        W2, G2 = unary2[1].clone(), unary2[0].clone()
+        if T > 1:
+            for W, G, (pd, pw) in ((W3, G3, pair3), (W2, G2, pair2)):
+                W[1:] += pw
+                W[:-1] += pw
+                G[1:] += pd
+                G[:-1] -= pd
+        sc = s[:, None]
+        Pt, camt = P.transpose(1, 2), cam.transpose(1, 2)
+        D = self.D
+        # (products into fresh tensors, then one strided add: baddbmm_ into a block view loops per frame)
+        D[:, :nb, :nb] += torch.bmm(Pt, P * (W3 + sc * sc * W2)[..., None])
+        pose_camera = torch.bmm(Pt, cam * (sc * W2)[..., None])  # (T, 3B, 3)
+        D[:, :nb, nb:] += pose_camera
+        D[:, nb:, :nb] += pose_camera.transpose(1, 2)
+        D[:, nb:, nb:] += torch.bmm(camt, cam * W2[..., None])
+        self.gz[:, :nb] += torch.bmm(Pt, (G3 + sc * G2)[..., None]).squeeze(-1)
+        self.gz[:, nb:] += torch.bmm(camt, G2[..., None]).squeeze(-1)
+        # Shape: 3D rows Q, 2D rows s Q.  C_t = J_t^T [W_t Jb_t - P_t Jb_t-1 - P_t+1 Jb_t+1] per row family.
+        SQ = s[:, None, None] * Q
+        M3, M2 = Q * W3[..., None], SQ * W2[..., None]
+        self.E.addmm_((Q * unary3[1][..., None]).reshape(-1, S).T, Q.reshape(-1, S))
+        self.E.addmm_((SQ * unary2[1][..., None]).reshape(-1, S).T, SQ.reshape(-1, S))
+        self.gb.addmv_(Q.reshape(-1, S).T, unary3[0].reshape(-1))
+        self.gb.addmv_(SQ.reshape(-1, S).T, unary2[0].reshape(-1))
+        if T > 1:
+            (p3d, p3w), (p2d, p2w) = pair3, pair2
+            sa, sb = sc[1:], sc[:-1]
+            L = self.L
+            L[:, :nb, :nb] -= torch.bmm(Pt[1:], P[:-1] * (p3w + sa * sb * p2w)[..., None])
+            L[:, :nb, nb:] -= torch.bmm(Pt[1:], cam[:-1] * (sa * p2w)[..., None])
+            L[:, nb:, :nb] -= torch.bmm(camt[1:], P[:-1] * (sb * p2w)[..., None])
+            L[:, nb:, nb:] -= torch.bmm(camt[1:], cam[:-1] * p2w[..., None])
+            for M, J, pd, pw in ((M3, Q, p3d, p3w), (M2, SQ, p2d, p2w)):
+                M[1:] -= J[:-1] * pw[..., None]
+                M[:-1] -= J[1:] * pw[..., None]
+                Bd = (J[1:] - J[:-1]).reshape(-1, S)
+                self.E.addmm_((Bd * pw.reshape(-1, 1)).T, Bd)
+                self.gb.addmv_(Bd.T, pd.reshape(-1))
+        self.C[:, :nb] += torch.bmm(Pt, M3 + sc[..., None] * M2)
+        self.C[:, nb:] += torch.bmm(camt, M2)
+
     def _shape_terms(self, Jb: torch.Tensor, d: torch.Tensor, w: torch.Tensor) -> None:
         S = Jb.shape[-1]
         flat = Jb.reshape(-1, S)
@@ -133,22 +199,28 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
     X = jac.keypoints
     s = params.camera[:, 0]
     x = s[:, None, None] * X[..., :2] + params.camera[:, None, 1:]
-    # 3D keypoint Jacobian by z_t: pose columns, zero camera columns.
-    JX = torch.zeros(T, K, 3, n, dtype=X.dtype)
-    JX[..., : 3 * B] = jac.d_pose.reshape(T, K, 3, 3 * B)
-    JXb = jac.d_shape  # (T, K, 3, S)
-    # 2D: x = s X[:2] + t.
-    Jx = torch.zeros(T, K, 2, n, dtype=X.dtype)
-    Jx[..., : 3 * B] = s[:, None, None, None] * JX[..., :2, : 3 * B]
-    Jx[..., 3 * B] = X[..., :2]
-    Jx[..., 0, 3 * B + 1] = 1.0
-    Jx[..., 1, 3 * B + 2] = 1.0
-    Jxb = s[:, None, None, None] * JXb[..., :2, :]
-    JX, JXb = JX.reshape(T, 3 * K, n), JXb.reshape(T, 3 * K, S)
-    Jx, Jxb = Jx.reshape(T, 2 * K, n), Jxb.reshape(T, 2 * K, S)
-    X3, x2 = X.reshape(T, 3 * K), x.reshape(T, 2 * K)
+    # Every keypoint term lives on the rows of X (3K): 2D rows are s X_xy + t (see _Accumulator.keypoint_terms).
+    r3 = 3 * K
+    P = jac.d_pose.reshape(T, r3, 3 * B)
+    Q = jac.d_shape.reshape(T, r3, S)
+    cam = X.new_zeros(T, K, 3, 3)  # d x / d [s, tx, ty] on the x and y rows
+    cam[:, :, 0, 0] = X[..., 0]
+    cam[:, :, 1, 0] = X[..., 1]
+    cam[:, :, 0, 1] = 1.0
+    cam[:, :, 1, 2] = 1.0
+    cam = cam.reshape(T, r3, 3)
+
+    def on_rows(v: torch.Tensor) -> torch.Tensor:  # (T', 2K) 2D quantities -> (T', 3K), zero on z rows
+        out = v.new_zeros(v.shape[0], K, 3)
+        out[..., :2] = v.reshape(v.shape[0], K, 2)
+        return out.reshape(v.shape[0], r3)
+
+    X3, x2 = X.reshape(T, r3), x.reshape(T, 2 * K)
     acc = _Accumulator(T, n, S, X.dtype)
-    current = energy(problem, params, rig)
+    current = energy(problem, params, rig, keypoints_3d=X)
+    none = (X.new_zeros(T, r3), X.new_zeros(T, r3))
+    none_pair = (X.new_zeros(T - 1, r3), X.new_zeros(T - 1, r3))
+    unary3, unary2, pair3, pair2 = none, none, none_pair, none_pair
 
     if w.use_reprojection:
         # The detection each frame is matched to at this linearisation (the inner min switches between
@@ -158,14 +230,14 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
         conf = current.confidences.repeat_interleave(2, dim=1) * w.lambda_R
         if w.tau_R is not None:  # truncated frames are constant: no gradient, no curvature
             conf = conf * (current.reprojection_untruncated < w.tau_R).to(conf.dtype)[:, None]
-        acc.unary(Jx, Jxb, conf * d, conf * c)
+        unary2 = (on_rows(conf * d), on_rows(conf * c))
     if w.use_prior:
-        r = X3 - current.init_3d.reshape(T, 3 * K)
+        r = X3 - current.init_3d.reshape(T, r3)
         d, c = _robust_parts(rho["3d"], r, curvature)
         scale = torch.full((T, 1), w.lambda_I, dtype=X.dtype)
         if w.tau_I is not None:
             scale = scale * (current.initialisation_untruncated < w.tau_I).to(X.dtype)[:, None]
-        acc.unary(JX, JXb, scale * d, scale * c)
+        unary3 = (scale * d, scale * c)
         rb = params.shape - problem.init.shape
         db, cb = _robust_parts(rho["shape"], rb, curvature)
         k = w.lambda_beta * scale.sum()  # lambda_I lambda_beta, counted once per (untruncated) frame
@@ -176,13 +248,12 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
             acc.gz[:, 3 : 3 * B] += w.lambda_J * grad
             acc.D[:, 3 : 3 * B, 3 : 3 * B] += w.lambda_J * curv
     if w.use_temporal and T > 1:
-        r = X3[1:] - X3[:-1]
-        d, c = _robust_parts(rho["3d"], r, curvature)
-        acc.pair(JX, JXb, w.lambda_1 * d, w.lambda_1 * c)
-        r = x2[1:] - x2[:-1]
-        d, c = _robust_parts(rho["2d_temporal"], r, curvature)
-        acc.pair(Jx, Jxb, w.lambda_2 * d, w.lambda_2 * c)
+        d, c = _robust_parts(rho["3d"], X3[1:] - X3[:-1], curvature)
+        pair3 = (w.lambda_1 * d, w.lambda_1 * c)
+        d, c = _robust_parts(rho["2d_temporal"], x2[1:] - x2[:-1], curvature)
+        pair2 = (on_rows(w.lambda_2 * d), on_rows(w.lambda_2 * c))
         _camera_pair(acc, problem, params, curvature, n)
+    acc.keypoint_terms(P, Q, cam, s, unary3, unary2, pair3, pair2)
     t2 = time.perf_counter()
     return acc.system(), current, {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
 

@@ -217,14 +217,15 @@ class EnergyBreakdown:
         return self.per_frame.sum()
 
 
-def energy(problem: Problem, params: BodyParams, rig: KeypointRig) -> EnergyBreakdown:
+def energy(problem: Problem, params: BodyParams, rig: KeypointRig, keypoints_3d: torch.Tensor | None = None) -> EnergyBreakdown:
     """The total energy of eq. 1 per frame and per term, for ``params`` (solver units) and its shape's ``rig``.
 
+    ``keypoints_3d (T, K, 3)``: the rig's keypoints at ``params.pose`` when the caller already has them.
     Differentiable in ``params`` (and in the rig, when it was built differentiably from the shape).
     """
     w = problem.weights
     rho = problem.robust_functions()
-    X = rig_keypoints(rig, params.pose)
+    X = rig_keypoints(rig, params.pose) if keypoints_3d is None else keypoints_3d
     x = weak_perspective_project(X, params.camera)
     zero = torch.zeros(problem.frames, dtype=X.dtype)
     out: dict[str, torch.Tensor] = {name: zero for name in TERM_NAMES}
