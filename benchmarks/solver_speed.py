@@ -10,7 +10,13 @@ L-BFGS, the reference's usual rule), and the final energies are printed side by 
 Prints per T: ms/frame of LM and L-BFGS, their ratio, final energies, iterations, peak RSS during
 each solve, and LM's per-iteration cost split (Jacobian / assembly / solve / trial evaluation).
 
-    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--json out.json]
+With ``--robust`` the same clips are fitted with the in-the-wild energy (paper §4, the ``kinetics``
+preset: 5 px hinge, truncation at tau_R and tau_I, capped camera smoothness, no camera-scale penalty)
+and each frame offers three detections to the inner min: the person, and two other people (the same
+motion half a clip later, 110 px to either side); in 5% of the frames the tracked detection is one of
+the others (a tracking switch), so the inner min has to switch back.
+
+    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--json out.json]
 """
 
 from __future__ import annotations
@@ -71,14 +77,27 @@ class PeakRss:
         self._thread.join()
 
 
-def build_problem(body, prior, T: int, seed: int = 0):
+def build_problem(body, prior, T: int, seed: int = 0, robust: bool = False):
     file, fps = SEQUENCES.get(T, SEQUENCES[1000])
     motion = read_npz(MOCAP / file)
     target = retarget(body, motion, fps=fps, max_frames=T)
     if target.num_frames < T:
         raise SystemExit(f"{file} at {fps} fps has only {target.num_frames} frames, need {T}")
     clip = make_clip(body, torch.as_tensor(target.pose, dtype=torch.float64), seed=seed, shape=torch.as_tensor(target.shape))
-    problem = make_problem(body, clip.keypoints_2d, clip.confidences, clip.init, PRESETS["h36m"], clip.image_size, prior=prior)
+    if not robust:
+        problem = make_problem(body, clip.keypoints_2d, clip.confidences, clip.init, PRESETS["h36m"], clip.image_size, prior=prior)
+        return problem, file, fps
+    person = torch.cat([clip.keypoints_2d, clip.confidences[..., None]], -1)  # (T, K, 3)
+    others = [person.roll(T // 2, 0).clone() for _ in range(2)]
+    others[0][..., 0] += 110.0
+    others[1][..., 0] -= 110.0
+    candidates = torch.stack([person, *others], 1)  # (T, 3, K, 3)
+    tracked = person.clone()
+    switched = torch.rand(T, generator=torch.Generator().manual_seed(seed + 1)) < 0.05
+    tracked[switched] = others[0][switched]
+    problem = make_problem(
+        body, tracked[..., :2], tracked[..., 2], clip.init, PRESETS["kinetics"], clip.image_size, prior=prior, candidates=candidates
+    )
     return problem, file, fps
 
 
@@ -95,6 +114,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, nargs="+", default=[100, 250, 1000])
     parser.add_argument("--lbfgs-max-frames", type=int, default=250, help="run the L-BFGS reference up to this T")
     parser.add_argument("--lm-long-iterations", type=int, default=150, help="cap of the LM run that chases the L-BFGS energy")
+    parser.add_argument("--robust", action="store_true", help="the in-the-wild energy with three detections per frame")
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -104,11 +124,11 @@ def main() -> None:
     lbfgs_config = SolverConfig(max_iterations=20000, relative_tolerance=1e-9)  # the reference: SciPy's 1e-9 rule
     results = []
     for T in args.frames:
-        problem, file, fps = build_problem(body, prior, T)
+        problem, file, fps = build_problem(body, prior, T, robust=args.robust)
         load = os.getloadavg()[0]
         lm_report, lm_s, lm_mem = run(solve_lm, problem, config)
         row = {
-            "T": T, "sequence": file, "fps": fps, "load_average": load,
+            "T": T, "sequence": file, "fps": fps, "load_average": load, "energy": "kinetics+candidates" if args.robust else "h36m",
             "lm_ms_per_frame": 1000 * lm_s / T, "lm_energy": lm_report.final_energy,
             "lm_iterations": len(lm_report.iterations), "lm_accepted": lm_report.accepted,
             "lm_rejected": lm_report.rejected, "lm_stop": lm_report.stop_reason,
