@@ -88,17 +88,21 @@ def solve_arrow(system: ArrowSystem) -> tuple[torch.Tensor, torch.Tensor]:
     T, n, _ = D.shape
     S = C.shape[-1]
     rhs = torch.cat([-system.gradient_frames[..., None], C], -1)  # (T, n, 1 + S)
-    chol = [torch.linalg.cholesky(D[0])]
-    coupling: list[torch.Tensor] = []  # E_t with E_t chol_{t-1}^T = L_{t-1}
-    y = [torch.linalg.solve_triangular(chol[0], rhs[0], upper=False)]
+    # Per-frame blocks as lists and fused multiply-adds: at n ~ 50 each step is a handful of small LAPACK
+    # calls, so the number of torch operations per frame is what the solve costs.
+    D_t, L_t, rhs_t = D.unbind(0), L.transpose(1, 2).unbind(0), rhs.unbind(0)
+    chol = [torch.linalg.cholesky(D_t[0])]
+    coupling: list[torch.Tensor] = []  # F_t = chol_{t-1}^-1 L_{t-1}^T, so E_t = F_t^T
+    y = [torch.linalg.solve_triangular(chol[0], rhs_t[0], upper=False)]
     for t in range(1, T):
-        E_t = torch.linalg.solve_triangular(chol[-1], L[t - 1].T, upper=False).T
-        chol.append(torch.linalg.cholesky(D[t] - E_t @ E_t.T))
-        coupling.append(E_t)
-        y.append(torch.linalg.solve_triangular(chol[-1], rhs[t] - E_t @ y[-1], upper=False))
+        F = torch.linalg.solve_triangular(chol[-1], L_t[t - 1], upper=False)
+        Ft = F.T
+        chol.append(torch.linalg.cholesky(torch.addmm(D_t[t], Ft, F, alpha=-1.0)))
+        coupling.append(F)
+        y.append(torch.linalg.solve_triangular(chol[-1], torch.addmm(rhs_t[t], Ft, y[-1], alpha=-1.0), upper=False))
     x = [torch.linalg.solve_triangular(chol[-1].T, y[-1], upper=True)]
     for t in range(T - 2, -1, -1):
-        x.append(torch.linalg.solve_triangular(chol[t].T, y[t] - coupling[t].T @ x[-1], upper=True))
+        x.append(torch.linalg.solve_triangular(chol[t].T, torch.addmm(y[t], coupling[t], x[-1], alpha=-1.0), upper=True))
     X = torch.stack(x[::-1])  # (T, n, 1 + S): H_zz^-1 [-g_z, C]
     x_g, x_c = X[..., 0], X[..., 1:]
     if S == 0:
