@@ -14,7 +14,8 @@ With ``--robust`` the same clips are fitted with the in-the-wild energy (paper Â
 preset: 5 px hinge, truncation at tau_R and tau_I, capped camera smoothness, no camera-scale penalty)
 and each frame offers three detections to the inner min: the person, and two other people (the same
 motion half a clip later, 110 px to either side); in 5% of the frames the tracked detection is one of
-the others (a tracking switch), so the inner min has to switch back.
+the others (a tracking switch), so the inner min has to switch back. Each frame's initial camera is
+fitted to its tracked detection, as a per-frame initialiser does.
 
     python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--json out.json]
 """
@@ -33,6 +34,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch  # noqa: E402
 
 from bundlebody.body.anny import AnnyBody  # noqa: E402
+from bundlebody.body.rig import rig_keypoints  # noqa: E402
+from bundlebody.camera import fit_weak_perspective  # noqa: E402
 from bundlebody.config import PRESETS, SolverConfig  # noqa: E402
 from bundlebody.eval.synthetic import make_clip  # noqa: E402
 from bundlebody.motion.npz import read_npz  # noqa: E402
@@ -40,7 +43,7 @@ from bundlebody.motion.retarget import retarget  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
 from bundlebody.solve.lbfgs import solve_lbfgs  # noqa: E402
 from bundlebody.solve.lm import solve_lm  # noqa: E402
-from bundlebody.solve.problem import make_problem  # noqa: E402
+from bundlebody.solve.problem import BodyParams, make_problem  # noqa: E402
 
 MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "npz"
 # (file, fps): long enough for the clip length at that frame rate.
@@ -95,8 +98,14 @@ def build_problem(body, prior, T: int, seed: int = 0, robust: bool = False):
     tracked = person.clone()
     switched = torch.rand(T, generator=torch.Generator().manual_seed(seed + 1)) < 0.05
     tracked[switched] = others[0][switched]
+    # As a per-frame initialiser does (the lifter, the rest pose), each frame's camera is fitted to the
+    # tracked detection (wrong where the track switched); the h36m clips keep make_clip's centred camera.
+    rig = body.keypoint_rig(clip.init.shape, "coco17", shape_derivatives=False).to(torch.float64)
+    X = rig_keypoints(rig, clip.init.pose)
+    camera = fit_weak_perspective(X, tracked[..., :2], tracked[..., 2], default_scale=clip.init.camera[:, 0])
+    init = BodyParams(clip.init.shape, clip.init.pose, camera)
     problem = make_problem(
-        body, tracked[..., :2], tracked[..., 2], clip.init, PRESETS["kinetics"], clip.image_size, prior=prior, candidates=candidates
+        body, tracked[..., :2], tracked[..., 2], init, PRESETS["kinetics"], clip.image_size, prior=prior, candidates=candidates
     )
     return problem, file, fps
 

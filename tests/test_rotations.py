@@ -20,6 +20,7 @@ from bundlebody.body.rotations import (
     sixd_to_rotmat,
     skew,
     so3_right_jacobian,
+    wrap_rotvec,
 )
 
 DTYPES = (torch.float32, torch.float64)
@@ -403,3 +404,19 @@ def test_shapes_and_dtypes(batch: tuple[int, ...], dtype: torch.dtype) -> None:
     flat = rotvec_to_rotmat(v.reshape(-1, 3))
     torch.testing.assert_close(R.reshape(-1, 3, 3), flat)
     torch.testing.assert_close(rotmat_to_rotvec(R), v, **TOL[dtype])
+
+
+def test_wrap_rotvec_keeps_the_rotation_within_one_turn() -> None:
+    g = torch.Generator().manual_seed(3)
+    axes = torch.nn.functional.normalize(torch.randn(200, 3, generator=g, dtype=torch.float64), dim=-1)
+    angles = torch.linspace(0.0, 9 * math.pi, 200, dtype=torch.float64)
+    v = axes * angles[:, None]
+    w = wrap_rotvec(v)
+    assert (w.norm(dim=-1) <= math.pi + 1e-12).all()
+    torch.testing.assert_close(rotvec_to_rotmat(w), rotvec_to_rotmat(v), rtol=0, atol=1e-12)
+    inside = angles <= math.pi
+    assert torch.equal(w[inside], v[inside])  # already within a turn: untouched
+    # the same axis (or its opposite, for angles between pi and 2 pi mod 2 pi)
+    cross = torch.linalg.cross(w[~inside], axes[~inside])
+    assert cross.norm(dim=-1).max() < 1e-9
+    assert torch.equal(wrap_rotvec(torch.zeros(2, 3, dtype=torch.float64)), torch.zeros(2, 3, dtype=torch.float64))

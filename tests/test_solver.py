@@ -355,3 +355,29 @@ def test_nan_keypoints_become_missing(anny32, prior) -> None:
     params, report = lm.solve_lm(problem, config=SolverConfig(max_iterations=30))
     _assert_finite(params, report)
     assert all(math.isfinite(r.energy) for r in report.iterations)
+
+
+def test_canonical_chart_never_raises_the_energy_and_keeps_the_keypoints(anny32, prior) -> None:
+    """Rotation vectors several turns out: the chart step wraps them where the prior agrees, leaves every
+    keypoint where it was, and never raises the energy (E_J is the only term that can tell)."""
+    import math
+
+    T = 6
+    clip = _clip(anny32, T, seed=4)
+    problem = _problem(anny32, clip, PRESETS["h36m"], prior)
+    params = _perturb(problem.init, seed=8).to(f64)
+    pose = params.pose.clone()
+    turns = torch.zeros(T, pose.shape[1], 1, dtype=f64)
+    turns[:, [0, 10, 11, 14]] = torch.tensor([2.0, 1.0, 3.0, 1.0], dtype=f64)[None, :, None]
+    pose = pose + 2 * math.pi * turns * torch.nn.functional.normalize(pose, dim=-1)  # same rotations
+    far = BodyParams(params.shape, pose, params.camera)
+    chart = lm.canonical_chart(problem, pose)
+    near = BodyParams(params.shape, chart, params.camera)
+    rig = _rig(problem, params.shape)
+    e_far, e_near = energy(problem, far, rig), energy(problem, near, rig)
+    torch.testing.assert_close(e_near.keypoints_3d, e_far.keypoints_3d, rtol=0, atol=1e-9)
+    assert float(e_near.total) <= float(e_far.total) + 1e-12
+    assert (chart[:, 0].norm(dim=-1) <= math.pi + 1e-12).all()  # the root is not in the prior: always wrapped
+    nll = lambda p: prior.negative_log_likelihood(p[:, 1:].reshape(T, -1))  # noqa: E731
+    assert (nll(chart) <= nll(pose)).all()  # frame by frame, the prior never scores worse
+    assert torch.equal(lm.canonical_chart(problem, params.pose), params.pose)  # within a turn: untouched

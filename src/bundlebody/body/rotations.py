@@ -7,6 +7,8 @@ branch is chosen with ``torch.where`` on safe inputs so gradients stay finite ev
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 # Below this angle (radians) the closed forms lose digits to cancellation; Taylor series take over.
@@ -43,6 +45,18 @@ def rotvec_to_rotmat(rotvec: torch.Tensor) -> torch.Tensor:
     K = skew(rotvec)
     eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def wrap_rotvec(rotvec: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)`` -> the rotation vector of the same rotation with angle at most pi.
+
+    ``theta (1 - 2 pi k / |theta|)`` with ``k = round(|theta| / 2 pi)``: the same axis, the angle moved by
+    whole turns. Vectors already within ``|theta| <= pi`` are returned unchanged.
+    """
+    angle = rotvec.norm(dim=-1, keepdim=True)
+    turns = torch.round(angle / (2 * math.pi))
+    wrapped = rotvec * (1 - 2 * math.pi * turns / angle.clamp_min(1e-300))
+    return torch.where(angle > math.pi, wrapped, rotvec)
 
 
 def so3_right_jacobian(rotvec: torch.Tensor) -> torch.Tensor:

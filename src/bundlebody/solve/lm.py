@@ -4,7 +4,8 @@ Per iteration: one linearisation from the fast keypoint path's analytic Jacobian
 Huber curvature from IRLS weights until steps stop paying (then exact curvature), the damped normal
 equations assembled per frame and per neighbouring pair, one O(T) block-tridiagonal solve with a Schur
 complement on the shape, and steps accepted only when the true energy decreases (Nielsen's damping rule).
-The gradient is always exact, so the fixed point is the energy's true minimum.
+The gradient is always exact, so the fixed point is the energy's true minimum. Rotation vectors are kept
+within one turn where that costs no energy (``canonical_chart``).
 
 Unknowns per frame ``z_t = [pose (3B), camera (3)]``, camera in reference pixels; plus the clip's shape.
 """
@@ -18,6 +19,7 @@ from typing import Callable
 import torch
 
 from bundlebody.body.rig import rig_jacobians, subtree_matrix
+from bundlebody.body.rotations import wrap_rotvec
 from bundlebody.config import SolverConfig
 from bundlebody.energy.robust import Robust
 from bundlebody.solve.blocks import ArrowSystem, damped, damping_diagonal, solve_arrow
@@ -289,13 +291,35 @@ def _subtree(rig) -> torch.Tensor:
     return _SUBTREES[key]
 
 
-def _apply_step(params: BodyParams, dz: torch.Tensor, db: torch.Tensor) -> BodyParams:
+def _apply_step(problem: Problem, params: BodyParams, dz: torch.Tensor, db: torch.Tensor) -> BodyParams:
     T, B = params.pose.shape[:2]
     return BodyParams(
         shape=params.shape + db,
-        pose=params.pose + dz[:, : 3 * B].reshape(T, B, 3),
+        pose=canonical_chart(problem, params.pose + dz[:, : 3 * B].reshape(T, B, 3)),
         camera=params.camera + dz[:, 3 * B :],
     )
+
+
+def canonical_chart(problem: Problem, pose: torch.Tensor) -> torch.Tensor:
+    """``pose (T, B, 3)`` with rotation vectors past pi moved to the same rotation's vector within pi,
+    wherever that does not raise the energy.
+
+    A whole turn changes no keypoint, so only E_J (a mixture over the non-root vectors) can tell the
+    two apart: the root is always wrapped, and a frame's other bones are wrapped when the prior scores
+    the wrapped frame at least as well. Without this, unobservable twists (clavicle against shoulder, a
+    forearm about its own axis) drift to many turns, where the rotation vector's Jacobian is nearly
+    singular, and LM crawls there for tens of iterations (the solver benchmark at T = 250).
+    """
+    wrapped = wrap_rotvec(pose)
+    if torch.equal(wrapped, pose):
+        return pose
+    out = wrapped.clone()
+    prior = problem.prior if problem.weights.use_prior else None
+    if prior is not None:
+        T = pose.shape[0]
+        better = prior.negative_log_likelihood(wrapped[:, 1:].reshape(T, -1)) <= prior.negative_log_likelihood(pose[:, 1:].reshape(T, -1))
+        out[:, 1:] = torch.where(better[:, None, None], wrapped[:, 1:], pose[:, 1:])
+    return out
 
 
 def solve_lm(
@@ -334,7 +358,7 @@ def solve_lm(
             report.iterations.append(IterationRecord(iteration, e_current, False, damping, curvature, 0, 0, time.perf_counter() - t0, 0))
             continue
         t1 = time.perf_counter()
-        trial = _apply_step(params, dz, db)
+        trial = _apply_step(problem, params, dz, db)
         rig = problem.body.keypoint_rig(trial.shape, "coco17", shape_derivatives=False).to(torch.float64)
         e_trial = float(energy(problem, trial, rig).total)
         report.evaluations += 1
