@@ -121,10 +121,12 @@ class SolverConfig:
 
     Attributes:
         max_iterations: iteration cap (LM linearisations; L-BFGS iterations for the reference).
-        relative_tolerance: stop when two accepted steps in a row each lower the energy by less than this
-            fraction. On real motion the energy has long flat valleys (the redundant spine and shoulder
-            bones, unobservable twists): past this point LM keeps moving poses along them while the
-            energy changes by less than 1e-5 per step (see the solver benchmark's notes).
+        relative_tolerance: LM stops when two accepted steps in a row each lower the energy by less than
+            this fraction of ``max(|E|, E_start - E)`` (the energy, or the decrease made so far if that is
+            larger: an energy near zero, as the robust preset's often is with its negative E_J, is no scale).
+            On real motion the energy has long flat valleys (the redundant spine and shoulder bones,
+            unobservable twists): past this point LM keeps moving poses along them for a tiny gain. The
+            L-BFGS reference uses it as SciPy's ``ftol``.
         gradient_tolerance: stop when the gradient's max-norm falls below this.
         initial_damping: Marquardt damping factor at the start.
         min_diagonal: floor of the damped diagonal (keeps flat directions solvable).

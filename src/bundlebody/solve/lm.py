@@ -378,17 +378,24 @@ def solve_lm(
         if progress is not None:
             progress(record)
         if accepted:
-            relative = (e_current - e_trial) / max(abs(e_current), 1e-300)
-            params, e_previous, e_current = trial, e_current, e_trial
+            decrease = e_current - e_trial
+            relative = decrease / max(abs(e_current), 1e-300)
+            # The stopping scale is the energy or the decrease made so far, whichever is larger: an energy
+            # near zero (E_J is a negative log-likelihood; the robust preset's hinge and truncations leave
+            # little else) is no scale, and a rule relative to it alone never fired there.
+            stalled = decrease / max(abs(e_current), report.initial_energy - e_current, 1e-300)
+            params, e_current = trial, e_trial
             damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3) if gain > 0 else 1.0
             nu = 2.0
             if curvature == "irls" and relative < config.exact_switch:
                 curvature = "exact"
             # Stop after two accepted steps in a row each gain less than the tolerance: a single small step
             # often just follows a rejection (high damping) and says little about convergence.
-            small_steps = small_steps + 1 if relative < config.relative_tolerance else 0
+            small_steps = small_steps + 1 if stalled < config.relative_tolerance else 0
             if small_steps >= 2:
-                report.stop_reason = f"relative energy change {relative:.2e} < {config.relative_tolerance:g} on two accepted steps"
+                report.stop_reason = (
+                    f"energy change {stalled:.2e} of max(|E|, decrease so far) < {config.relative_tolerance:g} on two accepted steps"
+                )
                 break
             system, _, timing = linearise(problem, params, curvature)
             report.evaluations += 1
