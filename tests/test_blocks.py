@@ -39,7 +39,7 @@ def _to_arrow(H: torch.Tensor, g: torch.Tensor, T: int, n: int, S: int) -> Arrow
 
 
 @pytest.mark.parametrize("S", [0, 3])
-@pytest.mark.parametrize("T", [1, 2, 3, 4, 5, 7, 10])
+@pytest.mark.parametrize("T", [1, 2, 3, 4, 5, 7, 10, 16, 33])
 def test_solve_arrow_matches_dense_solve(T: int, S: int) -> None:
     n = 5
     H = _random_dense_arrow(T, n, S, seed=10 * T + S)
