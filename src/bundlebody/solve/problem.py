@@ -19,6 +19,7 @@ from bundlebody.config import EnergyWeights
 from bundlebody.energy import terms
 from bundlebody.energy.robust import Robust
 from bundlebody.errors import BundleBodyError
+from bundlebody.frames import nearest_frames
 from bundlebody.prior.gmm import GaussianMixture
 
 TERM_NAMES = ("E_R", "E_I", "E_J", "E_T3d", "E_T2d", "E_Tcam")
@@ -105,12 +106,12 @@ class Problem:
 
 def nearest_valid_frames(valid: torch.Tensor) -> torch.Tensor:
     """``(T,)`` bool -> ``(T,)`` int64: each frame's nearest frame where ``valid`` holds (itself if it does;
-    the earlier one on a tie). The paper initialises skipped frames from the nearest non-skipped frame."""
-    idx = torch.nonzero(valid).squeeze(-1)
-    if idx.numel() == 0:
+    the earlier one on a tie; :func:`bundlebody.frames.nearest_frames`). The paper initialises skipped
+    frames from the nearest non-skipped frame. Raises if no frame is valid."""
+    nearest = nearest_frames(valid.detach().cpu().numpy())
+    if nearest.size == 0 or nearest[0] < 0:
         raise BundleBodyError("no frame has any detected keypoint", where="keypoints")
-    frames = torch.arange(valid.shape[0])
-    return idx[(frames[:, None] - idx[None]).abs().argmin(1)]
+    return torch.from_numpy(nearest).to(valid.device)
 
 
 def make_problem(

@@ -41,6 +41,7 @@ from typing import Sequence
 import numpy as np
 
 from bundlebody.errors import BundleBodyError
+from bundlebody.frames import nearest_frames
 from bundlebody.io.keypoints import KeypointSequence
 
 __all__ = [
@@ -269,16 +270,7 @@ def nearest_tracked_frames(track: Track | np.ndarray) -> np.ndarray:
     """``(T,)`` int64: for each frame, the nearest frame where the track has a detection (itself when it
     has one; on a tie, the earlier frame); all ``-1`` for an empty track."""
     idx = track.indices if isinstance(track, Track) else np.asarray(track, np.int64)
-    frames = np.flatnonzero(idx >= 0)
-    T = idx.shape[0]
-    if frames.size == 0:
-        return np.full(T, -1, np.int64)
-    t = np.arange(T)
-    right = np.clip(np.searchsorted(frames, t, side="left"), 0, frames.size - 1)
-    left = np.clip(right - 1, 0, frames.size - 1)
-    after, before = frames[right], frames[left]
-    use_before = np.abs(t - before) <= np.abs(after - t)
-    return np.where(use_before, before, after).astype(np.int64)
+    return nearest_frames(idx >= 0)
 
 
 def fill_skipped(values: np.ndarray, track: Track | np.ndarray) -> np.ndarray:
