@@ -165,6 +165,7 @@ def fit(
     prior: Optional[Path] = typer.Option(None, help="Pose prior npz (default: the shipped CMU prior)."),
     detections: Optional[Path] = typer.Option(None, help="Video input: reuse a detections file from `bundlebody detect` instead of detecting."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Video input: only the first N frames."),
+    backend: Optional[str] = typer.Option(None, "--backend", help="Video input: the 2D detector, blazepose (default) | yolo (opt-in extra, AGPL-3.0 weights)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Fit the body model over a whole clip: a video (every tracked person) or one person's 2D keypoints
@@ -173,14 +174,35 @@ def fit(
         from bundlebody.fit_video import is_video
 
         if is_video(input):
-            _fit_video(input, out, preset or "kinetics", terms, max_iters, config, prior, detections, max_frames, quiet)
+            backend = _video_backend(backend, detections)
+            _fit_video(input, out, preset or "kinetics", terms, max_iters, config, prior, detections, max_frames, quiet, backend)
         else:
+            if backend is not None:
+                raise BundleBodyError("--backend picks the detector for a video; this input is keypoints already", where="--backend")
             _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet)
     except BundleBodyError as error:
         _fail(error)
 
 
-def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet) -> None:
+def _video_backend(backend: str | None, detections: Path | None) -> str:
+    """The detector ``fit VIDEO`` runs, checked before anything is loaded or written."""
+    from bundlebody.video.detect import BACKENDS
+
+    if backend is None:
+        return "blazepose"
+    if detections is not None:
+        raise BundleBodyError("--backend picks the detector, but --detections reuses a file that is detected already", where="--backend")
+    if backend not in BACKENDS:
+        raise BundleBodyError(f"unknown backend {backend!r} (have: {', '.join(BACKENDS)})", where="--backend")
+    if backend == "yolo":
+        from bundlebody.video.yolo import AGPL_NOTICE, yolo_weights_path
+
+        typer.echo(AGPL_NOTICE, err=True)
+        yolo_weights_path()  # a clear error now if the extra is not installed
+    return backend
+
+
+def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose") -> None:
     from dataclasses import replace
 
     from tqdm import tqdm
@@ -213,7 +235,8 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar = bars[stage]
         bar.update(done - bar.n)
 
-    summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, status=status, max_frames=max_frames)
+    summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
+                        status=status, max_frames=max_frames)  # fmt: skip
     for bar in bars.values():
         bar.close()
     if not quiet:
