@@ -4,8 +4,9 @@ Each clip: a real mocap sequence from ../shared/data/mocap retargeted onto the d
 seen by a drifting weak-perspective camera (450 px frame), 3 px detection noise and 10% dropped
 keypoints, initialised from a noisy per-frame estimate (0.08 rad per bone, 0.3 shape, 3% scale, 4 px).
 Energy: the ``h36m`` preset with the shipped CMU pose prior. Both solvers run to convergence (LM: two
-accepted steps in a row each gaining less than 1e-5 of max(|E|, decrease so far), its default; SciPy's relative reduction < 1e-9 for
-L-BFGS, the reference's usual rule), and the final energies are printed side by side. One thread.
+accepted steps in a row each gaining less than 1e-5 of max(|E|, decrease so far), its default; L-BFGS:
+SciPy's relative reduction < 1e-9, the reference's usual rule), and the final energies are printed side
+by side. One thread.
 
 Prints per T: ms/frame of LM and L-BFGS, their ratio, final energies, iterations, peak RSS during
 each solve, and LM's per-iteration cost split (Jacobian / assembly / solve / trial evaluation).

@@ -184,21 +184,27 @@ def fit(
         _fail(error)
 
 
-def _video_backend(backend: str | None, detections: Path | None) -> str:
-    """The detector ``fit VIDEO`` runs, checked before anything is loaded or written."""
+def _check_backend(backend: str) -> None:
+    """A detector backend named on the command line, checked before anything is loaded or written; the
+    AGPL notice when it is yolo (once per command), and a clear error if its extra is not installed."""
     from bundlebody.video.detect import BACKENDS
 
-    if backend is None:
-        return "blazepose"
-    if detections is not None:
-        raise BundleBodyError("--backend picks the detector, but --detections reuses a file that is detected already", where="--backend")
     if backend not in BACKENDS:
         raise BundleBodyError(f"unknown backend {backend!r} (have: {', '.join(BACKENDS)})", where="--backend")
     if backend == "yolo":
         from bundlebody.video.yolo import AGPL_NOTICE, yolo_weights_path
 
         typer.echo(AGPL_NOTICE, err=True)
-        yolo_weights_path()  # a clear error now if the extra is not installed
+        yolo_weights_path()
+
+
+def _video_backend(backend: str | None, detections: Path | None) -> str:
+    """The detector ``fit VIDEO`` runs (blazepose unless named)."""
+    if backend is None:
+        return "blazepose"
+    if detections is not None:
+        raise BundleBodyError("--backend picks the detector, but --detections reuses a file that is detected already", where="--backend")
+    _check_backend(backend)
     return backend
 
 
@@ -548,21 +554,17 @@ def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet
 
     if out.suffix.lower() not in (".npz", ".json"):
         raise BundleBodyError("the detections file must end in .npz or .json", where=str(out))
+    _check_backend(backend)
     if backend == "blazepose":
         if imgsz is not None:
             raise BundleBodyError("--imgsz is a yolo option (blazepose: use --tiles)", where="--backend blazepose")
         options = dict(tiles=_detect_tiles(tiles), propagate=propagate, min_detection_score=0.5 if min_score is None else min_score)
-    elif backend == "yolo":
-        from bundlebody.video.yolo import AGPL_NOTICE
-
-        typer.echo(AGPL_NOTICE, err=True)
+    else:  # yolo
         if tiles != "default" or propagate:
             raise BundleBodyError("--tiles and --propagate are BlazePose options (yolo: use --imgsz)", where="--backend yolo")
         options = dict(imgsz=640 if imgsz is None else imgsz)
         if min_score is not None:
             options["min_detection_score"] = min_score
-    else:
-        raise BundleBodyError(f"unknown backend {backend!r} (have: blazepose, yolo)", where="--backend")
     info = probe(video)
     detector = make_detector(backend, **options)
     total = info.estimated_frames

@@ -413,8 +413,8 @@ def _load_anny(skinning: str | None, dtype: torch.dtype):
     try:  # warp prints a banner on initialisation; keep the terminal for our own output
         import warp
 
-        warp.config.quiet = True  # warp < 1.10
-        if hasattr(warp, "LOG_WARNING"):  # warp >= 1.10: the greeting and module-load lines are INFO
+        warp.config.quiet = True  # older warp releases
+        if hasattr(warp, "LOG_WARNING"):  # newer ones (1.20 here) ignore `quiet`: the greeting is INFO
             warp.config.log_level = warp.LOG_WARNING
     except ImportError:
         pass
