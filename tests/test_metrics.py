@@ -10,6 +10,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from bundlebody.eval.metrics import (
+    paired_difference,
     ErrorSummary,
     OrdinalCounts,
     acceleration_error,
@@ -361,3 +362,47 @@ def test_bad_input_names_the_argument() -> None:
         summarise_errors(gt, gt, fps=0.0)
     with pytest.raises(ValueError, match="pred"):
         mpjpe([["a"]], gt)
+
+
+def test_paired_difference_constant_shift_has_a_zero_width_interval() -> None:
+    a = np.random.default_rng(0).uniform(50, 90, 200)
+    r = paired_difference(a, a - 2.5, block=10)
+    assert r.mean == pytest.approx(-2.5) and r.low == pytest.approx(-2.5) and r.high == pytest.approx(-2.5)
+    assert (r.frames, r.block, r.level) == (200, 10, 0.95)
+
+
+def test_paired_difference_plain_bootstrap_matches_the_normal_interval() -> None:
+    """iid differences, block 1: the 95% interval is mean +- 1.96 sd / sqrt(T) to within a few per cent."""
+    rng = np.random.default_rng(1)
+    a = rng.normal(80, 10, 4000)
+    d = rng.normal(-1.0, 3.0, 4000)
+    r = paired_difference(a, a + d, block=1, draws=4000)
+    half = 1.96 * d.std(ddof=1) / math.sqrt(d.size)
+    assert r.mean == pytest.approx(d.mean())
+    assert r.high - r.low == pytest.approx(2 * half, rel=0.06)
+    assert (r.low + r.high) / 2 == pytest.approx(d.mean(), abs=0.1 * half)
+
+
+def test_paired_difference_blocks_widen_the_interval_of_correlated_frames() -> None:
+    """A difference that drifts slowly (correlated frames) is less certain than iid frames would say."""
+    rng = np.random.default_rng(2)
+    d = np.repeat(rng.normal(0.0, 3.0, 40), 25)  # 40 independent values, each held for 25 frames
+    a = np.full(d.size, 70.0)
+    plain = paired_difference(a, a + d, block=1, draws=3000)
+    blocked = paired_difference(a, a + d, block=25, draws=3000)
+    assert blocked.high - blocked.low > 2.5 * (plain.high - plain.low)
+
+
+def test_paired_difference_drops_nan_frames_and_checks_its_input() -> None:
+    a = np.array([1.0, np.nan, 3.0, 4.0])
+    b = np.array([2.0, 5.0, np.nan, 6.0])
+    r = paired_difference(a, b, block=1)
+    assert r.frames == 2 and r.mean == pytest.approx(1.5)
+    with pytest.raises(ValueError, match="shape"):
+        paired_difference(a, b[:3])
+    with pytest.raises(ValueError, match="no frame"):
+        paired_difference(np.full(3, np.nan), np.ones(3))
+    with pytest.raises(ValueError, match="block"):
+        paired_difference(a, b, block=0)
+    with pytest.raises(ValueError, match="level"):
+        paired_difference(a, b, level=1.0)

@@ -37,6 +37,7 @@ __all__ = [
     "ordinal_depth_accuracy",
     "ordinal_depth_counts",
     "pa_mpjpe",
+    "paired_difference",
     "summarise",
     "summarise_errors",
 ]
@@ -394,6 +395,71 @@ def summarise(per_frame: ArrayLike) -> float:
         raise ValueError(f"per_frame: must have shape (T,), got {a.shape}")
     keep = ~np.isnan(a)
     return float(a[keep].mean()) if keep.any() else math.nan
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """The mean per-frame difference ``b - a`` of two methods scored on the same frames, with a bootstrap
+    confidence interval, in the inputs' units.
+
+    Attributes:
+        mean: mean of ``b - a`` over the frames where both are finite.
+        low, high: the central ``level`` interval of that mean over bootstrap resamples.
+        frames: frames used.
+        block: frames per resampled block.
+        level: the interval's coverage (e.g. 0.95).
+    """
+
+    mean: float
+    low: float
+    high: float
+    frames: int
+    block: int
+    level: float
+
+
+def paired_difference(
+    a: ArrayLike, b: ArrayLike, block: int = 10, draws: int = 2000, level: float = 0.95, seed: int = 0
+) -> PairedDifference:
+    """Mean of ``b - a`` per frame and its circular moving-block bootstrap interval.
+
+    Both methods are scored against the same reference on the same frames, so the reference's own noise is
+    shared and the per-frame *difference* is what varies; neighbouring frames are correlated, so frames are
+    resampled in blocks of ``block`` consecutive ones (wrapping around the end), ``ceil(T / block)`` blocks a
+    draw, the first ``T`` frames kept.
+
+    Args:
+        a, b: ``(T,)`` per-frame errors (e.g. :func:`pa_mpjpe` of an initialisation and of a fit); NaN frames
+            are dropped from both.
+        block: frames per block (1: the plain bootstrap).
+        draws: bootstrap resamples.
+        level: interval coverage in (0, 1).
+        seed: resampling seed (the interval is deterministic for a seed).
+
+    Raises:
+        ValueError: different shapes, not 1-D, no frame finite in both, or bad ``block``/``draws``/``level``.
+    """
+    x = np.asarray(a, dtype=np.float64)
+    y = np.asarray(b, dtype=np.float64)
+    if x.ndim != 1 or x.shape != y.shape:
+        raise ValueError(f"a and b: must both have shape (T,), got {x.shape} and {y.shape}")
+    if not (isinstance(block, (int, np.integer)) and block >= 1) or not (isinstance(draws, (int, np.integer)) and draws >= 1):
+        raise ValueError(f"block and draws: must be positive integers, got {block!r} and {draws!r}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level: must be in (0, 1), got {level!r}")
+    d = (y - x)[np.isfinite(x) & np.isfinite(y)]
+    T = d.shape[0]
+    if T == 0:
+        raise ValueError("a and b: no frame is finite in both")
+    block = int(min(block, T))
+    rng = np.random.default_rng(seed)
+    n_blocks = -(-T // block)
+    starts = rng.integers(0, T, size=(draws, n_blocks))
+    index = (starts[..., None] + np.arange(block)).reshape(draws, -1)[:, :T] % T
+    means = d[index].mean(1)
+    tail = 0.5 * (1.0 - level)
+    low, high = np.quantile(means, [tail, 1.0 - tail])
+    return PairedDifference(float(d.mean()), float(low), float(high), T, block, float(level))
 
 
 @dataclass(frozen=True)
