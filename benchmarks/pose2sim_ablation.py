@@ -6,7 +6,8 @@ check does (12 body joints, PA-MPJPE pooled over matched tracks, mm). Per settin
 subject's 2D fit (median distance, image px, between the fitted projections and the detections it fitted,
 over joints with confidence >= 0.3; ``init`` = the lifter's own camera and pose), the fraction of frames
 whose reprojection error is under tau_R (inliers) and whose E_I is truncated at tau_I, and the PA error at
-wrists+elbows. Diagnostic only: nothing here changes a default.
+wrists+elbows. Each track's inner min sees the frame's detections that no other track claims, as in
+``bundlebody fit VIDEO``. Diagnostic only: nothing here changes a default.
 
     OMP_NUM_THREADS=1 python benchmarks/pose2sim_ablation.py --work /tmp/p2s_work --json docs/results_pose2sim_ablation.json
     OMP_NUM_THREADS=1 python benchmarks/pose2sim_ablation.py --work /tmp/p2s_work --diagnose
@@ -47,7 +48,7 @@ from bundlebody.init.lifter import lifter_initialisation  # noqa: E402
 from bundlebody.io.keypoints import KeypointSequence  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
 from bundlebody.video.decode import probe  # noqa: E402
-from bundlebody.video.track import track_keypoints, track_people  # noqa: E402
+from bundlebody.video.track import candidate_detections, track_keypoints, track_people  # noqa: E402
 
 ARMS = (7, 8, 9, 10)  # elbows, wrists
 SUBJECT_TRACK = {"single": 1, "multi": 2}
@@ -60,7 +61,7 @@ def settings() -> dict[str, dict]:
     h = preset("h36m").with_terms("R,P,T")
     s = SolverConfig()
     out = {
-        "kinetics R,P,T (shipped)": dict(weights=k),
+        "kinetics R,P,T": dict(weights=k),
         "kinetics R,P": dict(weights=k.with_terms("R,P")),
         "kinetics R only": dict(weights=k.with_terms("R")),
         "kinetics, no tau_I": dict(weights=replace(k, tau_I=None)),
@@ -81,7 +82,7 @@ def settings() -> dict[str, dict]:
         "kinetics, lambda_3 0 (no camera smoothness)": dict(weights=replace(k, lambda_3=0.0)),
         "kinetics, oracle 2D": dict(weights=k, oracle=True),
         "kinetics R,P, oracle 2D": dict(weights=k.with_terms("R,P"), oracle=True),
-        "h36m R,P,T": dict(weights=h),
+        "h36m R,P,T (shipped)": dict(weights=h),
         "h36m, oracle 2D": dict(weights=h, oracle=True),
         "h36m R,P": dict(weights=h.with_terms("R,P")),
         "h36m, every 6th frame (10 fps)": dict(weights=h, step=6),
@@ -121,13 +122,14 @@ def run_setting(body, prior, clip_data, spec: dict, clip: str) -> dict:
 
     ref = Reference(ref_pts, reference.error_px[frames], reference.views[frames], reference.members[frames])
     tracks = track_people(seq, min_length=min(10, seq.num_frames))
-    candidates = torch.from_numpy(seq.keypoints).to(torch.float64)
     pooled = {"init": [], "ba": [], "gt": [], "valid": []}
     px_init, px_ba, subj, per_track = [], [], {}, []
     t0 = time.perf_counter()
     subject_track = SUBJECT_TRACK[clip]
     for n, track in enumerate(tracks):
         kp_np = track_keypoints(seq, track)
+        # As bundlebody fit VIDEO: every detection of the frame except those another track claims.
+        candidates = torch.from_numpy(candidate_detections(seq, tracks, n)).to(torch.float64)
         if spec.get("oracle"):
             # The triangulated reference projected into cam01 replaces the detections (conf 1 where valid).
             matched, _ = match_reference(ref, camera, kp_np)

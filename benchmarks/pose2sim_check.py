@@ -56,13 +56,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=None, help="the pose2sim folder (default ../shared/data/videos/pose2sim)")
     parser.add_argument("--max-frames", type=int, default=None, help="only the first frames (quick look)")
     parser.add_argument("--refit", action="store_true", help="fit cam01 again even if cached")
+    parser.add_argument("--preset", default="h36m", help="energy weights of the cam01 fit, h36m (as bundlebody fit VIDEO) | kinetics")
     args = parser.parse_args(argv)
     clips = list(CLIPS) if args.clip == "both" else [args.clip]
     results = []
     for clip in clips:
-        results.append(run_check(clip, args.work, args.data, max_frames=args.max_frames, refit=args.refit,
+        results.append(run_check(clip, args.work, args.data, max_frames=args.max_frames, refit=args.refit, preset=args.preset,
                                  status=lambda m: print(m, file=sys.stderr, flush=True)))  # fmt: skip
     print(table(results))
+    for r in results:
+        c = (r["clip_scores"] or {}).get("pa_change_mm")
+        if c:
+            print(f"{r['clip']}: PA-MPJPE change BA - init {c['mean']:+.1f} mm, {100 * c['level']:.0f}% interval "
+                  f"[{c['low']:+.1f}, {c['high']:+.1f}] (paired, {c['block_frames']}-frame block bootstrap over the pooled frames)")  # fmt: skip
     for r in results:
         ref = r["reference"]
         print(f"{r['clip']}: reference {ref['people_per_frame_mean']:.2f} people/frame, median reprojection "

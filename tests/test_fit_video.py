@@ -24,7 +24,7 @@ def test_fit_video_writes_the_documented_layout(multi_person, tmp_path_factory):
     result = runner.invoke(app, ["fit", str(multi_person), "--out", str(out), "--max-frames", "12", "--max-iters", "15", "--quiet"])
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["frames"] == 12 and summary["preset"] == "kinetics"
+    assert summary["frames"] == 12 and summary["preset"] == "h36m"
     assert len(summary["tracks"]) >= 2  # three people walk through this clip
     for key in ("detect_s", "track_s", "fit_s", "render_s"):
         assert summary["timings"][key] >= 0

@@ -81,3 +81,30 @@ def test_robust_fit_ignores_frames_where_only_a_bystander_is_detected(anny32):
     err = (e.keypoints_2d / problem.pixel_scale - clip.keypoints_2d).norm(dim=-1).mean(-1)
     assert err.max() < 15.0, err
     assert torch.isfinite(params.pose).all()
+
+
+def test_inlier_frames_is_the_papers_test_whatever_preset_fitted(anny32):
+    """Robust fit: inlier = E_R not truncated at tau_R. Any other fit: the same hinge test with the kinetics
+    settings, recomputed by hand here; a frame without a detection is never an inlier."""
+    from bundlebody.energy.robust import Robust
+    from bundlebody.fit_video import inlier_frames
+    from bundlebody.fitting import fit_keypoints
+
+    clip = _clip(anny32, T=8, seed=5)
+    kp = torch.cat([clip.keypoints_2d, clip.confidences[..., None]], -1).to(torch.float64)
+    kp[2, :, :2] += 60.0  # a frame whose detection is far off
+    kp[5, :, 2] = 0.0  # a frame with no detection
+    k = PRESETS["kinetics"]
+    robust = fit_keypoints(anny32, kp, clip.image_size, k, "none", SolverConfig(), clip.init, None, "kinetics")
+    got = inlier_frames(robust)
+    e_r = robust.energy_terms["E_R"].numpy()
+    has = kp[..., 2].sum(-1).numpy() > 0
+    assert (got == (has & (e_r < k.lambda_R * k.tau_R * (1 - 1e-9)))).all()
+    assert not got[2] and not got[5] and got.sum() >= 5
+
+    plain = fit_keypoints(anny32, kp, clip.image_size, PRESETS["h36m"], "none", SolverConfig(), clip.init, None, "h36m")
+    scale = k.reference_image_size / max(clip.image_size)
+    r = (plain.keypoints_2d.double() - kp[..., :2]) * scale
+    by_hand = (kp[..., 2, None] * Robust(k.hinge_huber_px, k.hinge_px).value(r)).sum((-1, -2)) < k.tau_R
+    assert (inlier_frames(plain) == (by_hand.numpy() & has)).all()
+    assert (inlier_frames(plain) == got).all()  # same frames, same projections (solver "none")

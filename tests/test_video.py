@@ -30,6 +30,7 @@ from bundlebody.video.track import (
     shortest_path_track,
     track_keypoints,
     track_people,
+    candidate_detections,
     track_sequence,
 )
 
@@ -483,3 +484,27 @@ def test_model_files_are_checked_and_failures_say_what_to_do(tmp_path, monkeypat
     monkeypatch.setenv("BUNDLEBODY_BLAZEPOSE_DIR", str(tmp_path))
     with pytest.raises(BundleBodyError, match="missing pose_detection.tflite"):
         models.blazepose_model_files()
+
+
+def test_candidates_exclude_detections_other_tracks_claim():
+    """The inner min of a track sees its own and unclaimed detections, never another track's: in A's missing
+    frame only B (claimed by B's track) and nothing else is there, so A's frame 10 has no candidate at all."""
+    seq, truth = _walkers()
+    tracks = track_people(seq, min_length=5)
+    a = next(n for n, t in enumerate(tracks) if t.indices[10] == -1)
+    b = 1 - a
+    cand = candidate_detections(seq, tracks, a)
+    assert cand.shape == seq.keypoints.shape and cand.dtype == np.float32
+    for t in range(seq.num_frames):
+        conf = cand[t, :, :, 2].max(-1)
+        if t != 10:
+            assert conf[truth["A"][t]] > 0  # its own detection stays, unchanged
+            np.testing.assert_array_equal(cand[t, truth["A"][t]], seq.keypoints[t, truth["A"][t]])
+        assert conf[truth["B"][t]] == 0  # B's is never offered to A
+    assert (cand[10, :, :, 2] == 0).all()
+    # the distractor (frame 12) is claimed by nobody and stays a candidate for both
+    d = [p for p in range(int(seq.people[12])) if p not in (truth["A"][12], truth["B"][12])]
+    assert len(d) == 1 and cand[12, d[0], :, 2].max() > 0
+    assert candidate_detections(seq, tracks, b)[12, d[0], :, 2].max() > 0
+    with pytest.raises(BundleBodyError, match="track 2 of 2"):
+        candidate_detections(seq, tracks, 2)

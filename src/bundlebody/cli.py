@@ -157,7 +157,7 @@ def fit(
     input: Path = typer.Argument(..., help="A video file, or 2D keypoints: COCO results JSON, OpenPose JSON folder, bundlebody npz/JSON."),
     out: Path = typer.Option(..., "--out", help="Output folder (fits.npz, summary.json; for a video also tracks/, overlay.mp4, ...)."),
     solver: str = typer.Option("lm", help="lm | lbfgs | none (none writes the initialisation unchanged)."),
-    preset: Optional[str] = typer.Option(None, help="Energy weights from the paper's table: h36m | kinetics (default: h36m for keypoint files, kinetics for videos)."),
+    preset: Optional[str] = typer.Option(None, help="Energy weights from the paper's table: h36m (default) | kinetics (the paper's in-the-wild weights; with the shipped lifter they fit worse, see docs/RESULTS.md)."),
     terms: str = typer.Option("R,P,T", help="Energy terms to use: R (reprojection), P (prior), T (temporal)."),
     init: str = typer.Option("lifter", help="lifter (the shipped per-frame network) | rest | file:PATH (npz with shape, pose, camera)."),
     max_iters: Optional[int] = typer.Option(None, "--max-iters", help="Iteration cap."),
@@ -175,7 +175,7 @@ def fit(
 
         if is_video(input):
             backend = _video_backend(backend, detections)
-            _fit_video(input, out, preset or "kinetics", terms, max_iters, config, prior, detections, max_frames, quiet, backend)
+            _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend)
         else:
             if backend is not None:
                 raise BundleBodyError("--backend picks the detector for a video; this input is keypoints already", where="--backend")
@@ -373,7 +373,7 @@ def demo(
 
         clip = resources.files("bundlebody.demo_data").joinpath("pose2sim_single_cam01.mp4")
         with resources.as_file(clip) as video:
-            _fit_video(Path(video), out, "kinetics", "R,P,T", None, None, None, None, None, quiet)
+            _fit_video(Path(video), out, "h36m", "R,P,T", None, None, None, None, None, quiet)
     except BundleBodyError as error:
         _fail(error)
 

@@ -3,8 +3,8 @@
 Output layout (a contract other tools read):
 
 - ``DIR/summary.json``: the video, its frames, fps and size, every track (id, first/last frame, tracked
-  frames, ``E_norm``, inlier frames where the frame's reprojection error is below ``tau_R``, its fits
-  file) and the timings per stage;
+  frames, ``E_norm``, inlier frames (:func:`inlier_frames`: the paper's test, reprojection error below
+  ``tau_R``), its fits file) and the timings per stage;
 - ``DIR/tracks/<id>/fits.npz`` and ``summary.json``: each track in the keypoint-input format;
 - ``DIR/detections.npz``: every detection (bundlebody's keypoint format; reusable with ``--detections``);
 - ``DIR/overlay.mp4``: the fitted skeletons drawn over the frames, one colour per track;
@@ -24,19 +24,31 @@ import torch
 
 from bundlebody._version import __version__
 from bundlebody.body.model import BodyModel
-from bundlebody.config import EnergyWeights, SolverConfig
+from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
+from bundlebody.energy.robust import Robust
+from bundlebody.energy.terms import reprojection_energy
 from bundlebody.fitting import Fit, fit_keypoints
 from bundlebody.io.atomic import atomic_write_json
 from bundlebody.io.fits import write_fit
 from bundlebody.prior.gmm import GaussianMixture
 
 def inlier_frames(fit: Fit) -> np.ndarray:
-    """``(T,)`` bool: frames whose unweighted reprojection error is below ``tau_R`` (all frames if tau_R is None)."""
-    w = fit.weights
-    e_r = fit.energy_terms["E_R"].numpy()
-    if w.tau_R is None or w.lambda_R == 0:
-        return np.ones(e_r.shape[0], dtype=bool)
-    return e_r < w.lambda_R * w.tau_R * (1 - 1e-12)
+    """``(T,)`` bool: frames with a detection whose fitted reprojection error passes the paper's in-the-wild
+    test (section 4): the error ``e_R`` as the robust variant measures it (per coordinate the hinge, zero
+    below ``hinge_px`` reference px, then L1; confidence-weighted; summed over keypoints) is below ``tau_R``.
+
+    A fit made with the robust energy is tested with its own settings (then ``E_R = lambda_R min(e_R,
+    tau_R)``, so this is "E_R not truncated"); any other fit with the ``kinetics`` preset's (5 px, tau_R =
+    50), so every video summary selects frames by the same rule whichever weights fitted them.
+    """
+    w = fit.weights if fit.weights.tau_R is not None else PRESETS["kinetics"]
+    assert w.tau_R is not None
+    scale = w.reference_image_size / float(max(fit.image_size))
+    rho = Robust(w.hinge_huber_px, w.hinge_px) if w.reprojection == "hinge" else Robust(w.huber_2d)
+    observed = fit.observed_2d.to(torch.float64)
+    e_r = reprojection_energy(fit.keypoints_2d.to(torch.float64) * scale, observed[..., :2] * scale, observed[..., 2], 1.0, rho)
+    seen = (observed[..., 2] > 0).any(-1)
+    return (seen & (e_r < w.tau_R)).numpy()
 
 
 def fit_video(
@@ -46,7 +58,7 @@ def fit_video(
     weights: EnergyWeights,
     solver_config: SolverConfig = SolverConfig(),
     prior: GaussianMixture | None = None,
-    preset: str = "kinetics",
+    preset: str = "h36m",
     detections: Path | None = None,
     backend: str = "blazepose",
     min_track_length: int = 10,
@@ -63,7 +75,7 @@ def fit_video(
     """
     from bundlebody.video.decode import probe
     from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
-    from bundlebody.video.track import track_keypoints, track_people
+    from bundlebody.video.track import candidate_detections, track_keypoints, track_people
 
     video, out = Path(video), Path(out)
     report = status or (lambda stage, done, total: None)
@@ -95,7 +107,6 @@ def fit_video(
 
     if initialise is None:
         from bundlebody.init.lifter import lifter_initialisation as initialise
-    candidates = torch.from_numpy(sequence.keypoints).to(torch.float64) if sequence.max_people > 0 else None
     t0 = time.perf_counter()
     fits: list[Fit] = []
     track_rows = []
@@ -103,6 +114,7 @@ def fit_video(
         report("fit", number, len(tracks))
         keypoints = torch.from_numpy(track_keypoints(sequence, track)).to(torch.float64)
         init = initialise(body, keypoints)
+        candidates = torch.from_numpy(candidate_detections(sequence, tracks, number)).to(torch.float64) if sequence.max_people > 0 else None
         fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates)
         directory = out / "tracks" / f"{number}"
         inliers = inlier_frames(fit)

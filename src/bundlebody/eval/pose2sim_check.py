@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bundlebody.errors import BundleBodyError
-from bundlebody.eval.metrics import mpjpe, pa_mpjpe, summarise
+from bundlebody.eval.metrics import mpjpe, pa_mpjpe, paired_difference, summarise
 from bundlebody.eval.triangulation import (
     PinholeCamera,
     projection_matrices,
@@ -76,6 +76,9 @@ TRIANGULATION_PX = 25.0
 """Largest reprojection error, px, of any view used for a reference joint."""
 MATCH_PX = 60.0
 """Largest median cam01 distance, px, between a track's 2D keypoints and a reference person's projection."""
+CHANGE_BLOCK = 10
+"""Frames per block in the bootstrap interval of the pooled PA-MPJPE change (1/6 s at the demos' 60 fps;
+tracks are concatenated, so a few blocks straddle two tracks)."""
 
 
 def default_data_root() -> Path:
@@ -348,17 +351,17 @@ def evaluate_track(fits: dict, reference_world: NDArray, camera: PinholeCamera, 
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None, status) -> dict:
-    """``bundlebody fit VIDEO --detections FILE`` with the CLI's defaults (kinetics, R,P,T, cmu prior)."""
+def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None, status, preset_name: str = "h36m") -> dict:
+    """``bundlebody fit VIDEO --detections FILE [--preset NAME]`` with the CLI's other defaults (R,P,T, cmu prior)."""
     from bundlebody.body.anny import AnnyBody
     from bundlebody.config import SolverConfig, preset
     from bundlebody.fit_video import fit_video
     from bundlebody.prior.files import load_pose_prior
 
-    weights = preset("kinetics").with_terms("R,P,T")
+    weights = preset(preset_name).with_terms("R,P,T")
     if status:
-        status(f"fitting {video} (cam01) into {out}")
-    return fit_video(video, out, AnnyBody(), weights, SolverConfig(), load_pose_prior("cmu"), "kinetics", detections, max_frames=max_frames)
+        status(f"fitting {video} (cam01, {preset_name}) into {out}")
+    return fit_video(video, out, AnnyBody(), weights, SolverConfig(), load_pose_prior("cmu"), preset_name, detections, max_frames=max_frames)
 
 
 def run_check(
@@ -368,12 +371,14 @@ def run_check(
     *,
     max_frames: int | None = None,
     refit: bool = False,
+    preset: str = "h36m",
     status: Callable[[str], None] | None = None,
 ) -> dict:
     """Run the check on one demo clip (``"single"`` or ``"multi"``); caches in ``work/<clip>``.
 
     ``max_frames``: only the first frames (a quick test; cached apart, in ``detections_<N>`` and ``fit_<N>``).
-    ``refit``: fit cam01 again even if ``work/<clip>/fit/summary.json`` exists.
+    ``refit``: fit cam01 again even if ``work/<clip>/fit_<preset>/summary.json`` exists.
+    ``preset``: the energy weights of the cam01 fit (``bundlebody fit VIDEO --preset``).
 
     Returns a JSON-ready dict: the reference's quality (``reference``), per track scores (``tracks``) and
     the clip's pooled scores (``clip``: per-frame errors pooled over matched tracks), in mm and px.
@@ -396,9 +401,9 @@ def run_check(
     cameras = clip_cameras(folder, sizes)
     reference = triangulate_people(sequences, cameras)
 
-    fit_dir = work / "fit" if max_frames is None else work / f"fit_{max_frames}"
+    fit_dir = work / (f"fit_{preset}" if max_frames is None else f"fit_{preset}_{max_frames}")
     if refit or not (fit_dir / "summary.json").exists():
-        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status)
+        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status, preset)
     summary = json.loads((fit_dir / "summary.json").read_text())
 
     tracks = []
@@ -441,9 +446,13 @@ def run_check(
     if pooled["gt"]:
         gt = np.concatenate(pooled["gt"])
         valid = np.concatenate(pooled["valid"])
+        init_kp = np.concatenate(pooled["init"]).astype(np.float64)
+        ba_kp = np.concatenate(pooled["ba"]).astype(np.float64)
+        change = paired_difference(pa_mpjpe(init_kp, gt, valid), pa_mpjpe(ba_kp, gt, valid), block=CHANGE_BLOCK)
         clip_scores = {"frames": int(valid.any(1).sum()), "joints": int(valid.sum()),
-                       "init": _scores(np.concatenate(pooled["init"]).astype(np.float64), gt, valid),
-                       "ba": _scores(np.concatenate(pooled["ba"]).astype(np.float64), gt, valid)}  # fmt: skip
+                       "init": _scores(init_kp, gt, valid), "ba": _scores(ba_kp, gt, valid),
+                       "pa_change_mm": {"mean": 1000 * change.mean, "low": 1000 * change.low, "high": 1000 * change.high,
+                                        "level": change.level, "block_frames": change.block}}  # fmt: skip
     all_views = reference.views[reference.views > 0]
     all_err = reference.error_px[reference.views > 0]
     people = (reference.views.sum(-1) > 0).sum(-1)
@@ -458,6 +467,6 @@ def run_check(
         "thresholds": {"min_confidence": MIN_CONFIDENCE, "association_px": ASSOCIATION_PX,
                        "triangulation_px": TRIANGULATION_PX, "match_px": MATCH_PX},  # fmt: skip
     }
-    return {"clip": clip, "folder": str(folder), "fit_dir": str(fit_dir), "joints": "12 body joints (COCO 5-16)",
+    return {"clip": clip, "folder": str(folder), "fit_dir": str(fit_dir), "preset": preset, "joints": "12 body joints (COCO 5-16)",
             "reference": ref, "tracks": tracks, "clip_scores": clip_scores}  # fmt: skip
 

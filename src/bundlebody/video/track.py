@@ -46,6 +46,7 @@ from bundlebody.io.keypoints import KeypointSequence
 
 __all__ = [
     "Track",
+    "candidate_detections",
     "fill_skipped",
     "keypoint_distances",
     "nearest_tracked_frames",
@@ -283,6 +284,25 @@ def fill_skipped(values: np.ndarray, track: Track | np.ndarray) -> np.ndarray:
     if (source < 0).any():
         raise BundleBodyError("the track has no tracked frame to copy from", where="fill_skipped")
     return values[source].copy()
+
+
+def candidate_detections(detections: KeypointSequence, tracks: Sequence[Track], number: int) -> np.ndarray:
+    """``(T, P, 17, 3)`` float32: the detections track ``number`` may be matched to in the robust energy's inner
+    min over people (paper section 4): every detection of each frame except those another track claims there
+    (their confidences set to 0). A detection is one person, and the tracks never share one, so a frame
+    the track skipped (its person occluded or missed) is not fitted to the person standing in front.
+    """
+    if not 0 <= number < len(tracks):
+        raise BundleBodyError(f"track {number} of {len(tracks)}", where="candidate_detections")
+    out = np.array(detections.keypoints, dtype=np.float32, copy=True)
+    for other, track in enumerate(tracks):
+        if track.num_frames != detections.num_frames:
+            raise BundleBodyError(f"track {other} has {track.num_frames} frames, the detections {detections.num_frames}",
+                                  where="candidate_detections")  # fmt: skip
+        if other != number:
+            f = track.frames
+            out[f, track.indices[f], :, 2] = 0.0
+    return out
 
 
 def track_keypoints(detections: KeypointSequence, track: Track) -> np.ndarray:
