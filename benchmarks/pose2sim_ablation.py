@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bundlebody.body.anny import AnnyBody  # noqa: E402
-from bundlebody.camera import weak_perspective_project  # noqa: E402
+from bundlebody.camera import project, resolve_focal  # noqa: E402
 from bundlebody.config import SolverConfig, preset  # noqa: E402
 from bundlebody.eval.metrics import _similarity_align, pa_mpjpe, summarise  # noqa: E402
 from bundlebody.eval.pose2sim_check import (  # noqa: E402
@@ -57,6 +57,7 @@ SUBJECT_TRACK = {"single": 1, "multi": 2}
 
 def settings() -> dict[str, dict]:
     """name -> {weights, solver, step (frame subsampling)}."""
+    # Rows without "focal" fit with weak perspective (the paper's camera).
     k = preset("kinetics").with_terms("R,P,T")
     h = preset("h36m").with_terms("R,P,T")
     s = SolverConfig()
@@ -82,8 +83,12 @@ def settings() -> dict[str, dict]:
         "kinetics, lambda_3 0 (no camera smoothness)": dict(weights=replace(k, lambda_3=0.0)),
         "kinetics, oracle 2D": dict(weights=k, oracle=True),
         "kinetics R,P, oracle 2D": dict(weights=k.with_terms("R,P"), oracle=True),
-        "h36m R,P,T (shipped)": dict(weights=h),
+        "h36m R,P,T, perspective f auto (shipped)": dict(weights=h, focal="auto"),
+        "h36m R,P,T, perspective f calibrated": dict(weights=h, focal="calibrated"),
+        "h36m R,P,T, weak perspective": dict(weights=h),
+        "kinetics R,P,T, perspective f auto": dict(weights=k, focal="auto"),
         "h36m, oracle 2D": dict(weights=h, oracle=True),
+        "h36m, perspective f calibrated, oracle 2D": dict(weights=h, oracle=True, focal="calibrated"),
         "h36m R,P": dict(weights=h.with_terms("R,P")),
         "h36m, every 6th frame (10 fps)": dict(weights=h, step=6),
     }
@@ -142,10 +147,13 @@ def run_setting(body, prior, clip_data, spec: dict, clip: str) -> dict:
         kp = torch.from_numpy(kp_np).to(torch.float64)
         init = lifter_initialisation(body, kp)
         w = spec["weights"]
+        focal = spec.get("focal")
+        focal_px = float(camera.K[0, 0]) if focal == "calibrated" else resolve_focal(focal, image_size)
         fit = fit_keypoints(body, kp, image_size, w, "lm", spec.get("solver", SolverConfig()), init,
-                            None if spec.get("no_prior") else prior, "x", candidates=candidates)  # fmt: skip
+                            None if spec.get("no_prior") else prior, "x", candidates=candidates, focal_px=focal_px)  # fmt: skip
         observed = fit.observed_2d.numpy()
-        x_init = weak_perspective_project(fit.keypoints_3d_init, fit.init.camera).numpy()
+        centre = None if focal_px is None else torch.tensor(image_size, dtype=torch.float64) / 2
+        x_init = project(fit.keypoints_3d_init, fit.init.camera, focal_px, centre).numpy()
         x_ba = fit.keypoints_2d.numpy()
         matched, index = match_reference(ref, camera, kp_np if spec.get("oracle") else observed)
         T = fit.frames

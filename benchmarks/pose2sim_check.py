@@ -56,12 +56,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=None, help="the pose2sim folder (default ../shared/data/videos/pose2sim)")
     parser.add_argument("--max-frames", type=int, default=None, help="only the first frames (quick look)")
     parser.add_argument("--refit", action="store_true", help="fit cam01 again even if cached")
+    parser.add_argument("--focal", default="auto", help="cam01 fit's camera, as fit VIDEO --focal: auto | none (weak perspective) | PX | calibrated")
     parser.add_argument("--preset", default="h36m", help="energy weights of the cam01 fit, h36m (as bundlebody fit VIDEO) | kinetics")
     args = parser.parse_args(argv)
     clips = list(CLIPS) if args.clip == "both" else [args.clip]
     results = []
     for clip in clips:
-        results.append(run_check(clip, args.work, args.data, max_frames=args.max_frames, refit=args.refit, preset=args.preset,
+        results.append(run_check(clip, args.work, args.data, max_frames=args.max_frames, refit=args.refit, preset=args.preset, focal=args.focal,
                                  status=lambda m: print(m, file=sys.stderr, flush=True)))  # fmt: skip
     print(table(results))
     for r in results:

@@ -18,7 +18,11 @@ motion half a clip later, 110 px to either side); in 5% of the frames the tracke
 the others (a tracking switch), so the inner min has to switch back. Each frame's initial camera is
 fitted to its tracked detection, as a per-frame initialiser does.
 
-    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--json out.json]
+With ``--focal PX`` the detections are the perspective image of the body (``bundlebody.camera.project``
+about the frame's centre; 450 px frame, the body ~2.25 m away at 450 px) and both solvers fit with that
+perspective camera, as ``bundlebody fit VIDEO`` does by default.
+
+    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--focal PX] [--json out.json]
 """
 
 from __future__ import annotations
@@ -81,15 +85,16 @@ class PeakRss:
         self._thread.join()
 
 
-def build_problem(body, prior, T: int, seed: int = 0, robust: bool = False):
+def build_problem(body, prior, T: int, seed: int = 0, robust: bool = False, focal: float | None = None):
     file, fps = SEQUENCES.get(T, SEQUENCES[1000])
     motion = read_npz(MOCAP / file)
     target = retarget(body, motion, fps=fps, max_frames=T)
     if target.num_frames < T:
         raise SystemExit(f"{file} at {fps} fps has only {target.num_frames} frames, need {T}")
-    clip = make_clip(body, torch.as_tensor(target.pose, dtype=torch.float64), seed=seed, shape=torch.as_tensor(target.shape))
+    clip = make_clip(body, torch.as_tensor(target.pose, dtype=torch.float64), seed=seed, shape=torch.as_tensor(target.shape), focal_px=focal)
     if not robust:
-        problem = make_problem(body, clip.keypoints_2d, clip.confidences, clip.init, PRESETS["h36m"], clip.image_size, prior=prior)
+        problem = make_problem(body, clip.keypoints_2d, clip.confidences, clip.init, PRESETS["h36m"], clip.image_size, prior=prior,
+                               focal_px=focal)  # fmt: skip
         return problem, file, fps
     person = torch.cat([clip.keypoints_2d, clip.confidences[..., None]], -1)  # (T, K, 3)
     others = [person.roll(T // 2, 0).clone() for _ in range(2)]
@@ -106,7 +111,8 @@ def build_problem(body, prior, T: int, seed: int = 0, robust: bool = False):
     camera = fit_weak_perspective(X, tracked[..., :2], tracked[..., 2], default_scale=clip.init.camera[:, 0])
     init = BodyParams(clip.init.shape, clip.init.pose, camera)
     problem = make_problem(
-        body, tracked[..., :2], tracked[..., 2], init, PRESETS["kinetics"], clip.image_size, prior=prior, candidates=candidates
+        body, tracked[..., :2], tracked[..., 2], init, PRESETS["kinetics"], clip.image_size, prior=prior, candidates=candidates,
+        focal_px=focal,
     )
     return problem, file, fps
 
@@ -125,6 +131,7 @@ def main() -> None:
     parser.add_argument("--lbfgs-max-frames", type=int, default=250, help="run the L-BFGS reference up to this T")
     parser.add_argument("--lm-long-iterations", type=int, default=150, help="cap of the LM run that chases the L-BFGS energy")
     parser.add_argument("--robust", action="store_true", help="the in-the-wild energy with three detections per frame")
+    parser.add_argument("--focal", type=float, default=None, help="perspective camera of this focal length, px (default: weak perspective)")
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -134,11 +141,11 @@ def main() -> None:
     lbfgs_config = SolverConfig(max_iterations=20000, relative_tolerance=1e-9)  # the reference: SciPy's 1e-9 rule
     results = []
     for T in args.frames:
-        problem, file, fps = build_problem(body, prior, T, robust=args.robust)
+        problem, file, fps = build_problem(body, prior, T, robust=args.robust, focal=args.focal)
         load = os.getloadavg()[0]
         lm_report, lm_s, lm_mem = run(solve_lm, problem, config)
         row = {
-            "T": T, "sequence": file, "fps": fps, "load_average": load, "energy": "kinetics+candidates" if args.robust else "h36m",
+            "T": T, "sequence": file, "fps": fps, "load_average": load, "energy": ("kinetics+candidates" if args.robust else "h36m") + ("" if args.focal is None else f", perspective f={args.focal:g} px"),
             "lm_ms_per_frame": 1000 * lm_s / T, "lm_energy": lm_report.final_energy,
             "lm_iterations": len(lm_report.iterations), "lm_accepted": lm_report.accepted,
             "lm_rejected": lm_report.rejected, "lm_stop": lm_report.stop_reason,

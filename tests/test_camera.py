@@ -274,3 +274,59 @@ def test_perspective_project_requires_positive_depth() -> None:
 def test_bad_inputs_raise_value_error_naming_argument(call, name: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match=name):
         call()
+
+
+# ------------------------------------------------------------------------------ perspective (project)
+
+
+def _perspective_case():
+    g = torch.Generator().manual_seed(0)
+    X = 0.4 * torch.randn(4, 17, 3, generator=g, dtype=torch.float64)
+    cam = torch.tensor([[300.0, 500.0, 600.0]], dtype=torch.float64) + 10 * torch.randn(4, 3, generator=g, dtype=torch.float64)
+    return X, cam, 1500.0, torch.tensor([540.0, 960.0], dtype=torch.float64)
+
+
+def test_project_is_the_pinhole_image_of_the_root_at_depth_f_over_s():
+    from bundlebody.camera import project
+
+    X, cam, f, c = _perspective_case()
+    Z0 = f / cam[:, 0]
+    root = torch.cat([Z0[:, None] * (cam[:, 1:] - c) / f, Z0[:, None]], -1)  # the root's camera-frame position
+    torch.testing.assert_close(project(X, cam, f, c), perspective_project(X + root[:, None], f, c), rtol=0, atol=1e-9)
+    # the root itself lands on t, and f -> inf is weak perspective
+    torch.testing.assert_close(project(torch.zeros(4, 1, 3, dtype=torch.float64), cam, f, c)[:, 0], cam[:, 1:])
+    torch.testing.assert_close(project(X, cam, 1e12, c), weak_perspective_project(X, cam), rtol=0, atol=1e-6)
+    assert torch.equal(project(X, cam), weak_perspective_project(X, cam))
+
+
+def test_projection_jacobians_match_autograd():
+    from bundlebody.camera import project, projection_jacobians
+
+    X, cam, f, c = _perspective_case()
+    dP, dC = projection_jacobians(X, cam, f, c)
+    jp = torch.autograd.functional.jacobian(lambda p: project(p, cam, f, c), X)  # (4, 17, 2, 4, 17, 3)
+    jc = torch.autograd.functional.jacobian(lambda q: project(X, q, f, c), cam)  # (4, 17, 2, 4, 3)
+    b, k = torch.meshgrid(torch.arange(4), torch.arange(17), indexing="ij")
+    torch.testing.assert_close(dP, jp[b, k, :, b, k], rtol=0, atol=1e-12)
+    torch.testing.assert_close(dC, jc[b, k, :, b], rtol=0, atol=1e-12)
+
+
+def test_project_needs_a_positive_focal_and_a_principal_point():
+    from bundlebody.camera import project
+
+    X, cam, _, c = _perspective_case()
+    with pytest.raises(ValueError, match="focal"):
+        project(X, cam, -5.0, c)
+    with pytest.raises(ValueError, match="principal"):
+        project(X, cam, 1000.0, None)
+
+
+def test_resolve_focal_options():
+    from bundlebody.camera import resolve_focal
+
+    assert resolve_focal("auto", (1080.0, 1920.0)) == 1920.0
+    assert resolve_focal(None, (640.0, 480.0)) is None and resolve_focal("None", (640.0, 480.0)) is None
+    assert resolve_focal("1500", (640.0, 480.0)) == 1500.0 and resolve_focal(800, (640.0, 480.0)) == 800.0
+    for bad in ("wide", "-3", "0", "inf", "nan"):
+        with pytest.raises(ValueError, match="focal"):
+            resolve_focal(bad, (640.0, 480.0))

@@ -448,3 +448,28 @@ def test_cli_export(anny_fits, tmp_path):
     v2 = _rewrite(anny_fits, tmp_path / "v2.npz", format_version=np.array(7))
     bad = runner.invoke(app, ["export", str(v2), "--format", "csv"])
     assert bad.exit_code == 2 and "version 7" in bad.output
+
+
+def test_a_perspective_fit_exports_with_its_own_focal_and_reprojects_exactly(anny32, tmp_path):
+    """A fit made with a perspective camera stores focal_px; the exported root translation is that camera's
+    root, so the camera-frame keypoints (root-relative + translation) project through a plain pinhole of
+    that focal onto the fit's own 2D keypoints. An explicit --focal still wins."""
+    from bundlebody.camera import perspective_project
+
+    g = torch.Generator().manual_seed(11)
+    clip = make_clip(anny32, smooth_pose_sequence(6, len(anny32.optimised_bones), g), seed=11, focal_px=500.0)
+    keypoints = torch.cat([clip.keypoints_2d, clip.confidences[..., None]], -1)
+    fit = fit_keypoints(anny32, keypoints, clip.image_size, PRESETS["h36m"], "none", init=clip.init, focal_px=500.0)
+    npz, summary = write_fit(tmp_path / "persp", fit, anny32, fps=FPS)
+    data = read_fits(npz)
+    assert float(data["focal_px"]) == pytest.approx(500.0)
+    assert json.loads(summary.read_text())["focal_px"] == pytest.approx(500.0)
+    exported = load_clip(npz)
+    assert exported.focal == pytest.approx(500.0) and any("fit's own focal" in n for n in exported.notes)
+    X = torch.as_tensor(data["keypoints3d"], dtype=torch.float64) + torch.as_tensor(exported.root_translation)[:, None]
+    centre = torch.tensor(clip.image_size, dtype=torch.float64) / 2
+    uv = perspective_project(X, 500.0, centre).numpy()
+    np.testing.assert_allclose(uv, data["keypoints2d"], atol=1e-2)  # float32 storage
+    assert load_clip(npz, focal=900.0).focal == 900.0
+    # a weak-perspective fit stores NaN and keeps the assumed default
+    assert np.isnan(read_fits(_fit_file(anny32, tmp_path / "weak", 4, seed=2))["focal_px"])

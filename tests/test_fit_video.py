@@ -25,6 +25,7 @@ def test_fit_video_writes_the_documented_layout(multi_person, tmp_path_factory):
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 12 and summary["preset"] == "h36m"
+    assert summary["focal_px"] == max(summary["image_size"])  # --focal auto: perspective, the longest side
     assert len(summary["tracks"]) >= 2  # three people walk through this clip
     for key in ("detect_s", "track_s", "fit_s", "render_s"):
         assert summary["timings"][key] >= 0
@@ -44,6 +45,13 @@ def test_not_a_video_gives_a_one_line_error(tmp_path):
     result = runner.invoke(app, ["fit", str(bad), "--out", str(tmp_path / "o")])
     assert result.exit_code != 0 and "fake.mp4" in result.output
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_bad_focal_gives_a_one_line_error_before_anything_is_written(multi_person, tmp_path):
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["fit", str(multi_person), "--out", str(out), "--focal", "wide", "--quiet"])
+    assert result.exit_code != 0 and "--focal" in result.output and "wide" in result.output
+    assert len(result.output.strip().splitlines()) == 1 and not out.exists()
 
 
 def test_missing_video(tmp_path):

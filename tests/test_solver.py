@@ -381,3 +381,60 @@ def test_canonical_chart_never_raises_the_energy_and_keeps_the_keypoints(anny32,
     nll = lambda p: prior.negative_log_likelihood(p[:, 1:].reshape(T, -1))  # noqa: E731
     assert (nll(chart) <= nll(pose)).all()  # frame by frame, the prior never scores worse
     assert torch.equal(lm.canonical_chart(problem, params.pose), params.pose)  # within a turn: untouched
+
+
+# ------------------------------------------------------------------------------------------ perspective
+
+
+def _perspective_problem(body, clip, weights, prior, focal_px):
+    return make_problem(body, clip.keypoints_2d, clip.confidences, clip.init, weights, clip.image_size, prior=prior,
+                        focal_px=focal_px)  # fmt: skip
+
+
+@pytest.mark.parametrize("preset", ["h36m", "kinetics"])
+def test_perspective_gradient_matches_autograd(anny32, prior, preset: str) -> None:
+    """Focal 400 px on a 450 px image, the body ~2 m away: depth changes the image scale by up to ~15%."""
+    T = 5
+    clip = _clip(anny32, T, seed=2, focal_px=400.0)
+    w = replace(PRESETS["h36m"], huber_2d=1.0, huber_3d=0.005) if preset == "h36m" else PRESETS["kinetics"]
+    problem = _perspective_problem(anny32, clip, w, prior, 400.0)
+    params = _perturb(problem.init, seed=3) if preset == "h36m" else _perturb(clip.truth, seed=4, pose=0.01, camera_px=1.0, shape=0.05)
+    system, current, _ = lm.linearise(problem, params)
+    _, g = system.dense()
+    total, g_auto = _autograd_energy_and_gradient(problem, params)
+    assert float(current.total) == pytest.approx(float(total), rel=1e-13)
+    assert (g - g_auto).abs().max().item() < 1e-9 * g_auto.abs().max().item()
+    # the projection really is perspective here: it differs from the weak one by pixels
+    weak = energy(_problem(anny32, clip, w, prior), params, _rig(problem, params.shape))
+    assert (current.keypoints_2d - weak.keypoints_2d).abs().max() > 2.0
+
+
+def test_perspective_system_tends_to_the_weak_perspective_one(anny32, prior) -> None:
+    """As f -> inf the image rows' assembly (image_terms) must give the weak-perspective system (keypoint_terms)."""
+    T = 4
+    clip = _clip(anny32, T, seed=6)
+    w = PRESETS["h36m"]
+    params = _perturb(clip.init, seed=1)
+    H_weak, g_weak = lm.linearise(_problem(anny32, clip, w, prior), params)[0].dense()
+    H_far, g_far = lm.linearise(_perspective_problem(anny32, clip, w, prior, 1e9), params)[0].dense()
+    assert (H_far - H_weak).abs().max() < 1e-6 * H_weak.abs().max()
+    assert (g_far - g_weak).abs().max() < 1e-6 * g_weak.abs().max()
+
+
+def test_perspective_fit_recovers_a_close_body_that_weak_perspective_distorts(anny32, prior) -> None:
+    """Detections made by a 400 px camera ~2 m away: fitting with that focal recovers the 3D keypoints
+    better than the paper's weak perspective, which must bend the body to explain the foreshortening."""
+    T = 8
+    clip = _clip(anny32, T, seed=7, focal_px=400.0, noise_px=0.5, drop_fraction=0.0, init_pose_noise=0.05, init_shape_noise=0.1)
+    w = replace(PRESETS["h36m"], lambda_I=0.1)
+    errors = {}
+    for name, focal in (("weak", None), ("perspective", 400.0)):
+        problem = _perspective_problem(anny32, clip, w, prior, focal)
+        params, _ = lm.solve_lm(problem, config=SolverConfig(max_iterations=60))
+        X = rig_keypoints(_rig(problem, params.shape), params.pose)
+        errors[name] = float((X - clip.keypoints_3d).norm(dim=-1).mean())
+        errors[name + " px"] = float((energy(problem, params, _rig(problem, params.shape)).keypoints_2d
+                                      - problem.keypoints_2d).norm(dim=-1).mean())  # fmt: skip
+    # measured: 3D 20 vs 86 mm, 2D 1.2 vs 1.8 px
+    assert errors["perspective px"] < 0.75 * errors["weak px"], errors
+    assert errors["perspective"] < 0.4 * errors["weak"], errors

@@ -1,13 +1,21 @@
-"""Camera maths: weak-perspective projection (the solver's camera) and pinhole projection (synthetic data).
+"""Camera maths: the solver's camera (weak perspective, optionally with perspective depth), and pinhole
+projection (synthetic data).
 
 Conventions: 3D points are in the camera frame (x right, y down, z forward, metres); 2D points are in
-pixels, x right, y down. The weak-perspective camera of one frame is a ``(3,)`` vector
-``[s, tx, ty]``: scale ``s`` in px/m and image translation ``t = (tx, ty)`` in px, and projects
+pixels, x right, y down. The camera of one frame is a ``(3,)`` vector ``[s, tx, ty]``: scale ``s`` in
+px/m and image translation ``t = (tx, ty)`` in px. Weak perspective projects
 
     x = s * X[:2] + t
 
 which is the paper's ``x = s Pi(R X) + u`` with the global rotation ``R`` already applied (it is the
-body model's root rotation). Every function is pure, batched over any leading dimensions (which
+body model's root rotation). With a focal length ``f`` (px) and principal point ``c`` the same three
+numbers are a full pinhole camera: the root (``X = 0``) sits at depth ``Z0 = f / s`` and projects to
+``t``, and a point ``X`` relative to it projects to
+
+    x = c + (s * X[:2] + t - c) / (1 + s * X[2] / f)
+
+(:func:`project`), the pinhole image of ``X + (Z0 (t - c) / f, Z0)``; as ``f -> inf`` it is weak
+perspective again. So both models share the parameters, the initialisations and the camera terms. Every function is pure, batched over any leading dimensions (which
 broadcast between arguments), and keeps the dtype and device of its inputs.
 """
 
@@ -19,6 +27,9 @@ from torch import Tensor
 __all__ = [
     "fit_weak_perspective",
     "perspective_project",
+    "project",
+    "projection_jacobians",
+    "resolve_focal",
     "weak_perspective_jacobians",
     "weak_perspective_project",
 ]
@@ -87,6 +98,95 @@ def weak_perspective_jacobians(points: Tensor, camera: Tensor) -> tuple[Tensor, 
     x = points[..., 0].expand(*batch, k)
     y = points[..., 1].expand(*batch, k)
     d_camera = torch.stack((x, one, zero, y, zero, one), dim=-1).reshape(*batch, k, 2, 3)
+    return d_points, d_camera
+
+
+def resolve_focal(focal: str | float | None, image_size: tuple[float, float]) -> float | None:
+    """A focal-length option -> px or None (weak perspective).
+
+    ``"auto"``: the image's longest side in px (a 53 degree field of view across it, a common phone or
+    action-camera lens; a wrong guess matters little, since perspective only changes the image of a body
+    in proportion to its depth extent over its distance); ``"none"`` or None: weak perspective; a positive
+    number, or its text: itself. Raises ``ValueError`` otherwise.
+    """
+    if focal is None or (isinstance(focal, str) and focal.strip().lower() == "none"):
+        return None
+    if isinstance(focal, str) and focal.strip().lower() == "auto":
+        longest = float(max(image_size))
+        if not longest > 0:
+            raise ValueError(f"focal 'auto' needs a positive image size, got {image_size}")
+        return longest
+    try:
+        value = float(focal)
+    except (TypeError, ValueError):
+        raise ValueError(f"focal must be auto, none or a positive number of pixels, got {focal!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise ValueError(f"focal must be auto, none or a positive number of pixels, got {focal!r}")
+    return value
+
+
+MIN_DEPTH_RATIO = 0.1
+""":func:`project` clamps a point's depth over the root's, ``1 + s X[2] / f``, at this (a point at or behind
+the camera has no image; the body model's ~1 m extent never comes near it at a plausible depth)."""
+
+
+def _depth_ratio(points: Tensor, camera: Tensor, focal: float) -> Tensor:
+    """``(..., K)`` ``1 + s Z / f``, clamped at :data:`MIN_DEPTH_RATIO`."""
+    return (1.0 + camera[..., None, 0] * points[..., 2] / focal).clamp_min(MIN_DEPTH_RATIO)
+
+
+def project(points: Tensor, camera: Tensor, focal: float | None = None, principal: Tensor | None = None) -> Tensor:
+    """The solver's projection: weak perspective (``focal`` None) or perspective (module docstring).
+
+    Args:
+        points: ``(..., K, 3)`` camera-frame points relative to the root, metres.
+        camera: ``(..., 3)`` ``[s (px/m), tx (px), ty (px)]``.
+        focal: focal length, px, or None for weak perspective.
+        principal: ``(2,)`` principal point, px (needed with ``focal``).
+
+    Returns:
+        ``(..., K, 2)`` image points, px.
+    """
+    if focal is None:
+        return weak_perspective_project(points, camera)
+    _check_points_and_camera(points, camera)
+    if principal is None or not focal > 0:
+        raise ValueError(f"perspective projection needs a positive focal and a principal point, got {focal}, {principal}")
+    c = principal.to(points.dtype)
+    u = camera[..., None, 0:1] * points[..., :2] + camera[..., None, 1:3] - c
+    return c + u / _depth_ratio(points, camera, focal)[..., None]
+
+
+def projection_jacobians(points: Tensor, camera: Tensor, focal: float | None = None, principal: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Analytic Jacobians of :func:`project`: ``(d_points, d_camera)``, both ``(..., K, 2, 3)``.
+
+    With ``u = s X_xy + t - c`` and ``w = 1 + s Z / f``: ``dx/dX_xy = s / w``, ``dx/dZ = -s u / (f w^2)``,
+    ``dx/ds = X_xy / w - Z u / (f w^2)``, ``dx/dt = 1 / w``. Where ``w`` is clamped the depth derivatives
+    are those of the clamped value (zero).
+    """
+    if focal is None:
+        return weak_perspective_jacobians(points, camera)
+    _check_points_and_camera(points, camera)
+    if principal is None or not focal > 0:
+        raise ValueError(f"perspective projection needs a positive focal and a principal point, got {focal}, {principal}")
+    batch = _batch_shape(("points", points.shape[:-2]), ("camera", camera.shape[:-1]))
+    k = points.shape[-2]
+    s = camera[..., None, 0].expand(*batch, k)  # (..., K)
+    X = points.expand(*batch, k, 3)
+    u = s[..., None] * X[..., :2] + camera[..., None, 1:3] - principal.to(points.dtype)  # (..., K, 2)
+    raw = 1.0 + s * X[..., 2] / focal
+    w = raw.clamp_min(MIN_DEPTH_RATIO)
+    live = (raw > MIN_DEPTH_RATIO).to(points.dtype)
+    dz = -u * (live * s / (focal * w * w))[..., None]  # (..., K, 2) d x / d Z
+    ds_depth = -u * (live * X[..., 2] / (focal * w * w))[..., None]
+    d_points = points.new_zeros(*batch, k, 2, 3)
+    d_points[..., 0, 0] = s / w
+    d_points[..., 1, 1] = s / w
+    d_points[..., :, 2] = dz
+    d_camera = points.new_zeros(*batch, k, 2, 3)
+    d_camera[..., :, 0] = X[..., :2] / w[..., None] + ds_depth
+    d_camera[..., 0, 1] = 1.0 / w
+    d_camera[..., 1, 2] = 1.0 / w
     return d_points, d_camera
 
 

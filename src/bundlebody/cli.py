@@ -166,6 +166,7 @@ def fit(
     detections: Optional[Path] = typer.Option(None, help="Video input: reuse a detections file from `bundlebody detect` instead of detecting."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Video input: only the first N frames."),
     backend: Optional[str] = typer.Option(None, "--backend", help="Video input: the 2D detector, blazepose (default) | yolo (opt-in extra, AGPL-3.0 weights)."),
+    focal: Optional[str] = typer.Option(None, "--focal", help="Camera: auto (perspective, focal length = the image's longest side; default for videos) | none (weak perspective, as the paper; default for keypoint files) | a focal length in px."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Fit the body model over a whole clip: a video (every tracked person) or one person's 2D keypoints
@@ -175,11 +176,11 @@ def fit(
 
         if is_video(input):
             backend = _video_backend(backend, detections)
-            _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend)
+            _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend, focal or "auto")
         else:
             if backend is not None:
                 raise BundleBodyError("--backend picks the detector for a video; this input is keypoints already", where="--backend")
-            _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet)
+            _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet, focal or "none")
     except BundleBodyError as error:
         _fail(error)
 
@@ -208,7 +209,7 @@ def _video_backend(backend: str | None, detections: Path | None) -> str:
     return backend
 
 
-def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose") -> None:
+def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose", focal="auto") -> None:
     from dataclasses import replace
 
     from tqdm import tqdm
@@ -242,7 +243,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar.update(done - bar.n)
 
     summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
-                        status=status, max_frames=max_frames)  # fmt: skip
+                        status=status, max_frames=max_frames, focal=focal)  # fmt: skip
     for bar in bars.values():
         bar.close()
     if not quiet:
@@ -250,12 +251,13 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
                    f"{out / 'overlay.mp4'}, {out / 'contact_sheet.png'}")  # fmt: skip
 
 
-def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet) -> None:
+def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet, focal="none") -> None:
     from dataclasses import replace
 
     import torch
     from tqdm import tqdm
 
+    from bundlebody.camera import resolve_focal
     from bundlebody.config import SolverConfig, load_settings, preset
     from bundlebody.fitting import fit_keypoints
     from bundlebody.io.fits import write_fit
@@ -273,6 +275,10 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     if keypoints.shape[0] == 0:
         raise BundleBodyError("the keypoint file has no frames", where=str(input))
     image_size = _image_size(sequence, keypoints, input, quiet)
+    try:
+        focal_px = resolve_focal(focal, image_size)
+    except ValueError as error:
+        raise BundleBodyError(str(error), where="--focal") from None
     body = load_body(quiet)
     prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
     start = _initialisation(init, body, keypoints)
@@ -287,7 +293,8 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     candidates = None
     if weights.robust and sequence.max_people > 1:
         candidates = torch.from_numpy(sequence.keypoints).to(torch.float64)
-    result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress, candidates)
+    result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress, candidates,
+                           focal_px=focal_px)  # fmt: skip
     if bar is not None:
         bar.close()
     npz, summary = write_fit(out, result, body, fps=sequence.fps, extra_summary={"input": str(input)})

@@ -24,7 +24,9 @@ import torch
 
 from bundlebody._version import __version__
 from bundlebody.body.model import BodyModel
+from bundlebody.camera import resolve_focal
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
+from bundlebody.errors import BundleBodyError
 from bundlebody.energy.robust import Robust
 from bundlebody.energy.terms import reprojection_energy
 from bundlebody.fitting import Fit, fit_keypoints
@@ -66,12 +68,15 @@ def fit_video(
     initialise: Callable | None = None,
     status: Callable[[str, int, int], None] | None = None,
     max_frames: int | None = None,
+    focal: str | float | None = "auto",
 ) -> dict:
     """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
 
     ``status(stage, done, total)`` reports progress per stage (``detect``, ``fit``, ``render``).
     ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter.
     ``max_frames``: only the video's first frames.
+    ``focal``: the camera (:func:`bundlebody.camera.resolve_focal`): ``"auto"`` (perspective, focal length
+    the video's longest side), a focal length in px, or None / ``"none"`` (weak perspective, as the paper).
     """
     from bundlebody.video.decode import probe
     from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
@@ -80,6 +85,10 @@ def fit_video(
     video, out = Path(video), Path(out)
     report = status or (lambda stage, done, total: None)
     info = probe(video)
+    try:
+        focal_px = resolve_focal(focal, (float(info.width), float(info.height)))
+    except ValueError as error:
+        raise BundleBodyError(str(error), where="--focal") from None
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     if detections is not None:
@@ -115,7 +124,8 @@ def fit_video(
         keypoints = torch.from_numpy(track_keypoints(sequence, track)).to(torch.float64)
         init = initialise(body, keypoints)
         candidates = torch.from_numpy(candidate_detections(sequence, tracks, number)).to(torch.float64) if sequence.max_people > 0 else None
-        fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates)
+        fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates,
+                            focal_px=focal_px)  # fmt: skip
         directory = out / "tracks" / f"{number}"
         inliers = inlier_frames(fit)
         row = {
@@ -149,6 +159,7 @@ def fit_video(
         "fps": fps,
         "image_size": list(image_size),
         "preset": preset,
+        "focal_px": focal_px,
         "tracks": track_rows,
         "timings": timings,
         "detections": "detections.npz",

@@ -39,6 +39,7 @@ class Fit:
         solver, preset: names used.
         weights, solver_config: the settings.
         image_size: (width, height) px.
+        focal_px: the focal length the fit projected with, image px (None: weak perspective).
     """
 
     params: BodyParams
@@ -56,6 +57,7 @@ class Fit:
     solver_config: SolverConfig
     image_size: tuple[float, float]
     body_model: str
+    focal_px: float | None = None
 
     @property
     def frames(self) -> int:
@@ -100,10 +102,13 @@ def fit_keypoints(
     preset: str = "custom",
     progress=None,
     candidates: torch.Tensor | None = None,
+    focal_px: float | None = None,
 ) -> Fit:
     """Fit one person's clip. ``keypoints (T, 17, 3)`` [x, y, conf] image px (conf 0 = missing).
 
     ``candidates (T, P, 17, 3)``: all detections of each frame, for the robust energy's inner min over people.
+    ``focal_px``: project with a perspective camera of this focal length (image px) about the image centre
+    (:func:`bundlebody.camera.project`); None: weak perspective, as the paper.
     """
     if keypoints.ndim != 3 or keypoints.shape[1:] != (17, 3):
         raise BundleBodyError(f"keypoints must be (T, 17, 3), got {tuple(keypoints.shape)}", where="keypoints")
@@ -112,7 +117,8 @@ def fit_keypoints(
     keypoints = keypoints.to(torch.float64)
     if init is None:
         init = rest_initialisation(body, keypoints)
-    problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior, candidates=candidates)
+    problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior, candidates=candidates,
+                           focal_px=focal_px)  # fmt: skip
     if solver == "lm":
         params, report = solve_lm(problem, config=solver_config, progress=progress)
     elif solver == "lbfgs":
@@ -152,5 +158,6 @@ def package_fit(
         solver_config=config,
         image_size=problem.image_size,
         body_model=body_name,
+        focal_px=None if problem.focal is None else problem.focal / problem.pixel_scale,
     )
 

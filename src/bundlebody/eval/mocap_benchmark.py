@@ -180,8 +180,10 @@ def run_rows(
     rows: Sequence[str] = ROWS,
     weights: EnergyWeights = PRESETS["h36m"],
     solver: SolverConfig = SolverConfig(),
+    focal_px: float | None = None,
 ) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
-    """Every row on one clip: ``({row: summary}, {row: per-frame MPJPE mm})``."""
+    """Every row on one clip: ``({row: summary}, {row: per-frame MPJPE mm})``; ``focal_px``: fit with a
+    perspective camera of that focal length about the image centre (None: weak perspective)."""
     keypoints = torch.from_numpy(clip.observations)
     t0 = time.perf_counter()
     init = initialise(body, keypoints)
@@ -189,12 +191,12 @@ def run_rows(
     out, curves = {}, {}
     for row in rows:
         if row == "init":
-            result = fit_keypoints(body, keypoints, clip.image_size, weights, "none", solver, init, prior, "h36m")
+            result = fit_keypoints(body, keypoints, clip.image_size, weights, "none", solver, init, prior, "h36m", focal_px=focal_px)
             seconds = init_seconds
         else:
             t0 = time.perf_counter()
             w = weights.with_terms(ROW_TERMS[row])
-            result = fit_keypoints(body, keypoints, clip.image_size, w, "lm", solver, init, prior, "h36m")
+            result = fit_keypoints(body, keypoints, clip.image_size, w, "lm", solver, init, prior, "h36m", focal_px=focal_px)
             seconds = time.perf_counter() - t0 + init_seconds
         errors = _row_errors(body, result.params, clip, result.keypoints_3d.numpy())
         out[row] = _summaries([errors], seconds, clip.observations.shape[0])

@@ -351,7 +351,8 @@ def evaluate_track(fits: dict, reference_world: NDArray, camera: PinholeCamera, 
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None, status, preset_name: str = "h36m") -> dict:
+def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None, status, preset_name: str = "h36m",
+               focal_px: float | None = None) -> dict:  # fmt: skip
     """``bundlebody fit VIDEO --detections FILE [--preset NAME]`` with the CLI's other defaults (R,P,T, cmu prior)."""
     from bundlebody.body.anny import AnnyBody
     from bundlebody.config import SolverConfig, preset
@@ -361,7 +362,8 @@ def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None,
     weights = preset(preset_name).with_terms("R,P,T")
     if status:
         status(f"fitting {video} (cam01, {preset_name}) into {out}")
-    return fit_video(video, out, AnnyBody(), weights, SolverConfig(), load_pose_prior("cmu"), preset_name, detections, max_frames=max_frames)
+    return fit_video(video, out, AnnyBody(), weights, SolverConfig(), load_pose_prior("cmu"), preset_name, detections,
+                     max_frames=max_frames, focal=focal_px)  # fmt: skip
 
 
 def run_check(
@@ -372,6 +374,7 @@ def run_check(
     max_frames: int | None = None,
     refit: bool = False,
     preset: str = "h36m",
+    focal: str = "auto",
     status: Callable[[str], None] | None = None,
 ) -> dict:
     """Run the check on one demo clip (``"single"`` or ``"multi"``); caches in ``work/<clip>``.
@@ -379,6 +382,9 @@ def run_check(
     ``max_frames``: only the first frames (a quick test; cached apart, in ``detections_<N>`` and ``fit_<N>``).
     ``refit``: fit cam01 again even if ``work/<clip>/fit_<preset>/summary.json`` exists.
     ``preset``: the energy weights of the cam01 fit (``bundlebody fit VIDEO --preset``).
+    ``focal``: its camera, as ``bundlebody fit VIDEO --focal`` (``"auto"``: perspective with the video's
+    longest side as focal length; ``"none"``: weak perspective; px), or ``"calibrated"`` (cam01's calibrated
+    focal length).
 
     Returns a JSON-ready dict: the reference's quality (``reference``), per track scores (``tracks``) and
     the clip's pooled scores (``clip``: per-frame errors pooled over matched tracks), in mm and px.
@@ -401,9 +407,13 @@ def run_check(
     cameras = clip_cameras(folder, sizes)
     reference = triangulate_people(sequences, cameras)
 
-    fit_dir = work / (f"fit_{preset}" if max_frames is None else f"fit_{preset}_{max_frames}")
+    from bundlebody.camera import resolve_focal
+
+    focal_px = float(cameras[0].K[0, 0]) if focal == "calibrated" else resolve_focal(focal, sizes[0])
+    name = f"fit_{preset}_f{focal}" + ("" if max_frames is None else f"_{max_frames}")
+    fit_dir = work / name
     if refit or not (fit_dir / "summary.json").exists():
-        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status, preset)
+        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status, preset, focal_px)
     summary = json.loads((fit_dir / "summary.json").read_text())
 
     tracks = []
@@ -467,6 +477,6 @@ def run_check(
         "thresholds": {"min_confidence": MIN_CONFIDENCE, "association_px": ASSOCIATION_PX,
                        "triangulation_px": TRIANGULATION_PX, "match_px": MATCH_PX},  # fmt: skip
     }
-    return {"clip": clip, "folder": str(folder), "fit_dir": str(fit_dir), "preset": preset, "joints": "12 body joints (COCO 5-16)",
+    return {"clip": clip, "folder": str(folder), "fit_dir": str(fit_dir), "preset": preset, "focal_px": focal_px, "joints": "12 body joints (COCO 5-16)",
             "reference": ref, "tracks": tracks, "clip_scores": clip_scores}  # fmt: skip
 

@@ -9,7 +9,7 @@ import torch
 
 from bundlebody.body.model import BodyModel
 from bundlebody.body.rig import rig_keypoints
-from bundlebody.camera import weak_perspective_project
+from bundlebody.camera import project
 from bundlebody.solve.problem import BodyParams
 
 
@@ -58,9 +58,11 @@ def make_clip(
     init_pose_noise: float = 0.08,
     init_shape_noise: float = 0.3,
     shape: torch.Tensor | None = None,
+    focal_px: float | None = None,
 ) -> SyntheticClip:
     """A clip of ``poses (T, B, 3)`` with ``shape`` (default: random), a drifting camera, noisy detections
-    and a noisy initialisation."""
+    and a noisy initialisation. ``focal_px``: the detections are the perspective image of the body
+    (:func:`bundlebody.camera.project` about the image centre) instead of its weak-perspective one."""
     g = torch.Generator().manual_seed(seed)
     T, B = poses.shape[:2]
     random_shape = 0.5 * torch.randn(body.shape_dim, generator=g, dtype=torch.float64)
@@ -71,7 +73,8 @@ def make_clip(
     truth = BodyParams(shape, poses.to(torch.float64), cam)
     rig = body.keypoint_rig(shape, "coco17", shape_derivatives=False).to(torch.float64)
     X = rig_keypoints(rig, truth.pose)
-    x = weak_perspective_project(X, cam)
+    centre = torch.tensor(image_size, dtype=torch.float64) / 2
+    x = project(X, cam, focal_px, centre if focal_px is not None else None)
     detections = x + noise_px * torch.randn(x.shape, generator=g, dtype=torch.float64)
     conf = 0.5 + 0.5 * torch.rand(T, 17, generator=g, dtype=torch.float64)
     conf[torch.rand(T, 17, generator=g) < drop_fraction] = 0.0

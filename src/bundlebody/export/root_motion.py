@@ -13,7 +13,11 @@ projects the root exactly where the weak-perspective camera put it (``f x_t / z_
 the same ``f`` is used for every frame, so the translation is consistent across the clip: a body drawn
 10% larger is 10% closer.
 
-**The focal length.** Default: the image's longest side in pixels, a field of view of
+A perspective fit (``bundlebody fit VIDEO``'s default; the fits file's ``focal_px`` is finite) *is* this
+pinhole camera (``bundlebody.camera.project``): its focal length is used, and the translation is the
+fit's own, not an interpretation.
+
+**The focal length.** For a weak-perspective fit, default: the image's longest side in pixels, a field of view of
 ``2 atan(1/2)`` = 53.13 degrees along that side (a typical phone or webcam). Pass the real value when
 known (``--focal PX``). ``f`` only sets the depth: ``x_t = (tx_t - cx) / s_t`` and
 ``y_t = (ty_t - cy) / s_t`` do not depend on it, ``z_t`` is proportional to it, so a wrong ``f``

@@ -7,7 +7,10 @@
 - ``shape`` (S,): unconstrained shape; ``shape_native`` (S,): the model's own shape parameters
   (Anny: phenotype sliders in [0, 1]); ``shape_names`` (S,).
 - ``pose`` (T, B, 3) axis-angle rad (root = global rotation, camera axes); ``camera`` (T, 3)
-  weak perspective [s px/m, tx px, ty px] with ``x = s X[:2] + t``.
+  [s px/m, tx px, ty px]: weak perspective ``x = s X[:2] + t`` when ``focal_px`` is NaN, else the
+  perspective camera of ``bundlebody.camera.project`` (root at depth ``focal_px / s``, principal point
+  the image centre).
+- ``focal_px`` scalar: the focal length the fit projected with, px (NaN: weak perspective).
 - ``keypoints3d`` / ``keypoints3d_init`` (T, 17, 3) m, camera-aligned frame (x right, y down,
   z away from the camera), root-centred; ``keypoints2d`` (T, 17, 2) px; ``observed2d`` (T, 17, 3)
   [x, y, conf] px (the detections fitted).
@@ -67,6 +70,7 @@ def fit_arrays(fit, body, fps: float | None = None) -> dict[str, np.ndarray]:
         "energy_total": total.astype(np.float64),
         "E_norm": np.array(fit.energy_norm, dtype=np.float64),
         "image_size": np.array(fit.image_size, dtype=np.float32),
+        "focal_px": np.array(np.nan if fit.focal_px is None else fit.focal_px, dtype=np.float64),
         "fps": np.array(np.nan if fps is None else fps, dtype=np.float64),
         "settings_json": np.array(json.dumps(settings_dict(fit.weights, fit.solver_config))),
         "solver": np.array(fit.solver),
@@ -96,6 +100,7 @@ def fit_summary(fit, extra: dict | None = None) -> dict:
         "solver": fit.solver,
         "preset": fit.preset,
         "body_model": fit.body_model,
+        "focal_px": fit.focal_px,
         "settings": settings_dict(fit.weights, fit.solver_config),
     }
     summary.update(extra or {})

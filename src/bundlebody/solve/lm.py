@@ -20,6 +20,7 @@ import torch
 
 from bundlebody.body.rig import rig_jacobians, subtree_matrix
 from bundlebody.body.rotations import wrap_rotvec
+from bundlebody.camera import project, projection_jacobians
 from bundlebody.config import SolverConfig
 from bundlebody.energy.robust import Robust
 from bundlebody.solve.blocks import ArrowSystem, damped, damping_diagonal, solve_arrow
@@ -171,6 +172,43 @@ class _Accumulator:
         self.C[:, :nb] += torch.bmm(Pt, M3 + sc[..., None] * M2)
         self.C[:, nb:] += torch.bmm(camt, M2)
 
+    def image_terms(
+        self,
+        P2: torch.Tensor,
+        Q2: torch.Tensor,
+        cam2: torch.Tensor,
+        unary: tuple[torch.Tensor, torch.Tensor],
+        pair: tuple[torch.Tensor, torch.Tensor],
+    ) -> None:
+        """The 2D keypoint terms on their own image rows ``x (T, R = 2K)``, for a projection whose Jacobian is
+        not ``s`` times the 3D rows' (perspective): ``P2 (T, R, 3B)``, ``Q2 (T, R, S)``, ``cam2 (T, R, 3)`` are
+        d x / d pose, shape and camera. ``unary (T, R)`` (E_R) and ``pair (T-1, R)`` (E_T's 2D part, on
+        ``x_t - x_t-1``) as ``(d, w)``, as in :meth:`keypoint_terms`."""
+        T = P2.shape[0]
+        Z = torch.cat([P2, cam2], -1)  # (T, R, n): d x / d z_t
+        W, G = unary[1].clone(), unary[0].clone()
+        if T > 1:
+            pd, pw = pair
+            W[1:] += pw
+            W[:-1] += pw
+            G[1:] += pd
+            G[:-1] -= pd
+        Zt = Z.transpose(1, 2)
+        self.D += torch.bmm(Zt, Z * W[..., None])
+        self.gz += torch.bmm(Zt, G[..., None]).squeeze(-1)
+        S = Q2.shape[-1]
+        self.E.addmm_((Q2 * unary[1][..., None]).reshape(-1, S).T, Q2.reshape(-1, S))
+        self.gb.addmv_(Q2.reshape(-1, S).T, unary[0].reshape(-1))
+        M = Q2 * W[..., None]
+        if T > 1:
+            self.L -= torch.bmm(Zt[1:], Z[:-1] * pw[..., None])
+            M[1:] -= Q2[:-1] * pw[..., None]
+            M[:-1] -= Q2[1:] * pw[..., None]
+            Bd = (Q2[1:] - Q2[:-1]).reshape(-1, S)
+            self.E.addmm_((Bd * pw.reshape(-1, 1)).T, Bd)
+            self.gb.addmv_(Bd.T, pd.reshape(-1))
+        self.C += torch.bmm(Zt, M)
+
     def _shape_terms(self, Jb: torch.Tensor, d: torch.Tensor, w: torch.Tensor) -> None:
         S = Jb.shape[-1]
         flat = Jb.reshape(-1, S)
@@ -200,8 +238,10 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
     S = params.shape.shape[0]
     X = jac.keypoints
     s = params.camera[:, 0]
-    x = s[:, None, None] * X[..., :2] + params.camera[:, None, 1:]
-    # Every keypoint term lives on the rows of X (3K): 2D rows are s X_xy + t (see _Accumulator.keypoint_terms).
+    perspective = problem.focal is not None
+    # Weak perspective: every keypoint term lives on the rows of X (3K), 2D rows being s X_xy + t (see
+    # _Accumulator.keypoint_terms). Perspective: the 2D terms get their own image rows (image_terms).
+    x = project(X, params.camera, problem.focal, problem.principal)
     r3 = 3 * K
     P = jac.d_pose.reshape(T, r3, 3 * B)
     Q = jac.d_shape.reshape(T, r3, S)
@@ -213,6 +253,8 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
     cam = cam.reshape(T, r3, 3)
 
     def on_rows(v: torch.Tensor) -> torch.Tensor:  # (T', 2K) 2D quantities -> (T', 3K), zero on z rows
+        if perspective:
+            return v
         out = v.new_zeros(v.shape[0], K, 3)
         out[..., :2] = v.reshape(v.shape[0], K, 2)
         return out.reshape(v.shape[0], r3)
@@ -222,7 +264,9 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
     current = energy(problem, params, rig, keypoints_3d=X)
     none = (X.new_zeros(T, r3), X.new_zeros(T, r3))
     none_pair = (X.new_zeros(T - 1, r3), X.new_zeros(T - 1, r3))
-    unary3, unary2, pair3, pair2 = none, none, none_pair, none_pair
+    unary3, pair3 = none, none_pair
+    r2 = 2 * K if perspective else r3
+    unary2, pair2 = (X.new_zeros(T, r2), X.new_zeros(T, r2)), (X.new_zeros(T - 1, r2), X.new_zeros(T - 1, r2))
 
     if w.use_reprojection:
         # The detection each frame is matched to at this linearisation (the inner min switches between
@@ -255,7 +299,14 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
         d, c = _robust_parts(rho["2d_temporal"], x2[1:] - x2[:-1], curvature)
         pair2 = (on_rows(w.lambda_2 * d), on_rows(w.lambda_2 * c))
         _camera_pair(acc, problem, params, curvature, n)
-    acc.keypoint_terms(P, Q, cam, s, unary3, unary2, pair3, pair2)
+    if perspective:
+        dx_dX, dx_dcam = projection_jacobians(X, params.camera, problem.focal, problem.principal)  # (T, K, 2, 3)
+        P2 = torch.matmul(dx_dX, P.reshape(T, K, 3, 3 * B)).reshape(T, 2 * K, 3 * B)
+        Q2 = torch.matmul(dx_dX, Q.reshape(T, K, 3, S)).reshape(T, 2 * K, S)
+        acc.keypoint_terms(P, Q, cam, s, unary3, none, pair3, none_pair)
+        acc.image_terms(P2, Q2, dx_dcam.reshape(T, 2 * K, 3), unary2, pair2)
+    else:
+        acc.keypoint_terms(P, Q, cam, s, unary3, unary2, pair3, pair2)
     t2 = time.perf_counter()
     return acc.system(), current, {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
 

@@ -8,13 +8,15 @@ camera ``[s, tx, ty]`` stays in image pixels at the interface; its temporal term
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, replace
 
 import torch
 
 from bundlebody.body.model import BodyModel, KeypointRig
 from bundlebody.body.rig import rig_keypoints
-from bundlebody.camera import weak_perspective_project
+from bundlebody.camera import project
 from bundlebody.config import EnergyWeights
 from bundlebody.energy import terms
 from bundlebody.energy.robust import Robust
@@ -69,6 +71,9 @@ class Problem:
             robust variant's inner min over people (paper §4); None: only ``keypoints_2d`` is fitted.
         candidates_3d_init: ``(T, Q, K, 3)`` m: initial keypoints of every candidate (inner min of E_I);
             None: only ``keypoints_3d_init``.
+        focal: focal length, reference px, for perspective projection (:func:`bundlebody.camera.project`);
+            None: weak perspective (the paper's camera).
+        principal: ``(2,)`` principal point, reference px (the image centre), used with ``focal``.
     """
 
     body: BodyModel
@@ -82,6 +87,8 @@ class Problem:
     image_size: tuple[float, float]
     candidates_2d: torch.Tensor | None = None
     candidates_3d_init: torch.Tensor | None = None
+    focal: float | None = None
+    principal: torch.Tensor | None = None
 
     @property
     def frames(self) -> int:
@@ -124,13 +131,15 @@ def make_problem(
     prior: GaussianMixture | None = None,
     candidates: torch.Tensor | None = None,
     candidate_inits: list[BodyParams] | None = None,
+    focal_px: float | None = None,
 ) -> Problem:
     """Build a Problem from image-pixel inputs: ``keypoints_2d (T, K, 2)`` px, ``confidences (T, K)``,
     ``init`` with its camera in image px. Missing or non-finite keypoints get confidence 0.
 
     ``candidates (T, P, K, 3)`` [x, y, conf] px: all detections of each frame (zero-padded), for the inner
     min of the robust reprojection term; ``candidate_inits``: further initial estimates whose keypoints
-    enter the inner min of E_I (each with the clip's frames)."""
+    enter the inner min of E_I (each with the clip's frames); ``focal_px``: the camera's focal length in image
+    px for perspective projection about the image centre (None: weak perspective)."""
     T = keypoints_2d.shape[0]
     if T == 0:
         raise BundleBodyError("the clip has no frames", where="keypoints")
@@ -146,6 +155,8 @@ def make_problem(
     if not longest > 0:
         raise BundleBodyError(f"image size must be positive, got {image_size}", where="image_size")
     scale = weights.reference_image_size / longest
+    if focal_px is not None and not (math.isfinite(focal_px) and focal_px > 0):
+        raise BundleBodyError(f"focal length must be a positive number of pixels, got {focal_px}", where="focal")
     init64 = init.to(torch.float64)
     init_ref = replace(init64, camera=init64.camera * scale)
     if prior is not None and prior.dim != 3 * (len(body.optimised_bones) - 1):
@@ -182,6 +193,8 @@ def make_problem(
         image_size=(float(image_size[0]), float(image_size[1])),
         candidates_2d=cand_2d,
         candidates_3d_init=cand_3d,
+        focal=None if focal_px is None else float(focal_px) * scale,
+        principal=None if focal_px is None else torch.tensor([image_size[0], image_size[1]], dtype=torch.float64) * (0.5 * scale),
     )
 
 
@@ -227,7 +240,7 @@ def energy(problem: Problem, params: BodyParams, rig: KeypointRig, keypoints_3d:
     w = problem.weights
     rho = problem.robust_functions()
     X = rig_keypoints(rig, params.pose) if keypoints_3d is None else keypoints_3d
-    x = weak_perspective_project(X, params.camera)
+    x = project(X, params.camera, problem.focal, problem.principal)
     zero = torch.zeros(problem.frames, dtype=X.dtype)
     out: dict[str, torch.Tensor] = {name: zero for name in TERM_NAMES}
     e_r = zero
