@@ -203,3 +203,7 @@ def test_pose2sim_check_end_to_end(shared_data, tmp_path):
         for row in ("init", "ba"):
             assert 0 < t["body"][row]["pa_mpjpe_mm"] < 300
     assert (tmp_path / "single" / "detections_12" / "cam01.npz").exists()
+    # fitted as bundlebody fit VIDEO does by default, and the pooled change comes with its interval
+    assert result["preset"] == "h36m" and result["focal_px"] == 1920.0
+    change = result["clip_scores"]["pa_change_mm"]
+    assert change["low"] <= change["mean"] <= change["high"] and change["level"] == 0.95

@@ -211,6 +211,24 @@ def test_report_inliers_with_tau_r(fits_robust, tmp_path):
     assert f"tau_R = {settings['tau_R']:g}" in text
 
 
+def test_report_uses_a_video_tracks_own_inlier_mask(fits_a, tmp_path):
+    """An h36m fit has no tau_R; written by fit VIDEO its summary holds the paper's test on the result."""
+    import shutil
+
+    track = tmp_path / "tracks" / "0"
+    track.mkdir(parents=True)
+    shutil.copy(fits_a, track / "fits.npz")
+    summary = json.loads(fits_a.with_name("summary.json").read_text())
+    mask = [1] * T_FRAMES
+    mask[2] = 0
+    summary["track"] = {"id": 0, "inlier_frames": T_FRAMES - 1, "inlier_mask": mask}
+    (track / "summary.json").write_text(json.dumps(summary))
+    import html
+
+    text = html.unescape(report_mod.write_report([track / "fits.npz"], tmp_path / "r.html").path.read_text(encoding="utf-8"))
+    assert f"{T_FRAMES - 1} of {T_FRAMES} frames are inliers by the paper's test" in text and "Outliers: 2." in text
+
+
 def test_report_of_a_folder(fits_a, fits_robust, tmp_path):
     root = tmp_path / "all"
     _rewrite(fits_a, root / "a" / "fits.npz")

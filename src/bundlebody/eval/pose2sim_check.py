@@ -12,14 +12,16 @@ calibration (``calibration/Calib.qca.txt``). The check:
 3. triangulates every group (:func:`bundlebody.eval.triangulation.triangulate_robust`: confidence
    threshold, largest subset of views that agree) -> a 3D COCO-17 reference in metres;
 4. fits cam01 monocularly with the project's own video pipeline (:func:`bundlebody.fit_video.fit_video`,
-   the ``kinetics`` preset and ``R,P,T`` terms as ``bundlebody fit VIDEO``), from the cached cam01
-   detections, into ``WORK/<clip>/fit``;
+   with ``bundlebody fit VIDEO``'s defaults: the ``h36m`` preset, ``R,P,T`` terms, a perspective camera
+   with ``--focal auto``; other presets and cameras on request), from the cached cam01 detections, into
+   ``WORK/<clip>/fit_<preset>_f<focal>``;
 5. matches each fitted track, frame by frame, to the reference person whose cam01 projection is
    nearest to the track's fitted 2D detections, and scores ``keypoints3d_init`` (the per-frame lifter)
    and ``keypoints3d`` (bundle adjustment) against it, in cam01's camera axes.
 
 Metrics (:mod:`bundlebody.eval.metrics`), in mm, averaged over the track's frames that have a cam01
-observation and a matched reference: PA-MPJPE, and MPJPE after subtracting the pelvis (the mid-hip
+observation and a matched reference (and, pooled over the clip, the PA-MPJPE change from init to bundle
+adjustment with its paired block-bootstrap interval, :func:`bundlebody.eval.metrics.paired_difference`): PA-MPJPE, and MPJPE after subtracting the pelvis (the mid-hip
 point) of each (so global orientation in cam01's axes and the body's scale count). Joints: the 12 body
 joints of COCO-17 (shoulders, elbows, wrists, hips, knees, ankles; :data:`BODY_JOINTS`) where the
 reference is valid. The five face keypoints are left out of the headline: they span ~15 cm, mostly

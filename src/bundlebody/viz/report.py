@@ -12,8 +12,10 @@ Each section holds, from the fits file (``bundlebody.io.fits``) and the ``summar
   their total, one small plot each;
 * **inlier frames**: the robust variant (paper §4) truncates a frame's unweighted reprojection error
   ``e_R`` at ``tau_R`` and stores ``E_R = lambda_R min(e_R, tau_R)``, so a frame is an inlier when
-  ``E_R / lambda_R < tau_R`` (outliers sit exactly at the cap). Fits whose settings have no ``tau_R``
-  (the default h36m preset) have no inlier test: the report says so and shows ``e_R`` alone;
+  ``E_R / lambda_R < tau_R`` (outliers sit exactly at the cap). A video track fitted without ``tau_R``
+  shows the paper's test applied to its result, from its summary (``fit_video.inlier_frames``); other fits
+  whose settings have no ``tau_R`` (the default h36m preset) have no inlier test: the report says so and
+  shows ``e_R`` alone;
 * **reprojection error** in pixels per frame (mean over the detections with confidence > 0) and the
   **keypoint confidence** ``observed2d[..., 2]`` over time (a frames x keypoints map and its mean);
 * **overlay frames**: a few frames (first, thirds, last, and the worst ``E_R``) drawn as 2D skeletons on
@@ -297,7 +299,20 @@ def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
     if "E_R" in terms and isinstance(lambda_r, (int, float)) and lambda_r > 0:
         e_r = terms["E_R"] / float(lambda_r)
     inlier = np.ones(T, dtype=bool)
-    if tau_r is None:
+    track = summary.get("track") if isinstance(summary, dict) else None
+    mask = track.get("inlier_mask") if isinstance(track, dict) else None
+    if tau_r is None and isinstance(mask, list) and len(mask) == T:
+        # A video track (bundlebody fit VIDEO): its summary holds the paper's test applied to the result.
+        inlier = np.asarray(mask, dtype=bool)
+        inlier_count = int(inlier.sum())
+        outliers = frames[~inlier]
+        listed = ", ".join(str(int(f)) for f in outliers[:40]) + (" ..." if len(outliers) > 40 else "")
+        inlier_text = (
+            f"{inlier_count} of {T} frames are inliers by the paper's test applied to the fit (reprojection error "
+            f"with the 5-px hinge below tau_R = 50 px; frames without a detection are outliers); the energy itself "
+            f"had no truncation" + (f". Outliers: {listed}." if len(outliers) else ".")
+        )
+    elif tau_r is None:
         inlier_text = (
             "The fit's settings have no tau_R (tau_R is null: the robust variant was off), so there is no "
             "inlier/outlier split; every frame counts. The unweighted reprojection error e_R is shown below."
