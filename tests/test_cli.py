@@ -163,3 +163,9 @@ def test_fit_kinetics_preset_uses_every_detection(clip, tmp_path):
     assert matched.max() < 1e-3
     summary = json.loads((out / "summary.json").read_text())
     assert summary["preset"] == "kinetics" and summary["settings"]["energy"]["tau_R"] == 50.0
+
+
+def test_benchmark_mocap_bad_focal_is_a_one_line_error(shared_data):
+    seq = shared_data / "mocap" / "npz" / "hdm05" / "HDM_dg_squat1Reps_027_120.npz"
+    result = CliRunner().invoke(app, ["benchmark", "mocap", str(seq), "--focal", "wide", "--quiet"])
+    assert result.exit_code == 2 and "--focal" in result.output and "wide" in result.output

@@ -617,20 +617,23 @@ def benchmark_mocap(
     preset: str = typer.Option("h36m", help="Energy weights preset."),
     max_frames: Optional[int] = typer.Option(300, help="Frames per sequence at most (after resampling)."),
     init: str = typer.Option("lifter", help="Per-frame initialiser for every row: lifter | rest."),
+    config: Optional[Path] = typer.Option(None, help="TOML file with [energy] overrides of the preset (as fit --config)."),
+    focal: str = typer.Option("none", "--focal", help="Fit with: none (weak perspective) | auto (perspective, focal = the 1280 px image side) | PX."),
     quiet: bool = typer.Option(False, "--quiet"),
 ) -> None:
     """Run init / E_R / E_R+E_P / E_R+E_P+E_T on each sequence; print a table like the paper's and write JSON."""
     try:
-        _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset, max_frames, init, quiet)
+        _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset, max_frames, init, quiet, config, focal)
     except BundleBodyError as error:
         _fail(error)
 
 
-def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name, max_frames, init, quiet) -> None:
+def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name, max_frames, init, quiet, config=None, focal="none") -> None:
     from tqdm import tqdm
 
-    from bundlebody.config import preset
-    from bundlebody.eval.mocap_benchmark import ROWS, average_rows, expand_paths, make_benchmark_clip, run_rows
+    from bundlebody.camera import resolve_focal
+    from bundlebody.config import SolverConfig, load_settings, preset, settings_dict
+    from bundlebody.eval.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, make_benchmark_clip, run_rows
     from bundlebody.io.atomic import atomic_write_json
 
     if observation not in ("gt", "detector"):
@@ -644,6 +647,12 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     if missing or not files:
         raise BundleBodyError(f"no such sequence file(s): {', '.join(missing) or 'none given'}", where="PATH")
     weights = preset(preset_name)
+    if config is not None:
+        weights, _ = load_settings(config, weights, SolverConfig())
+    try:
+        focal_px = resolve_focal(focal, IMAGE_SIZE)
+    except ValueError as error:
+        raise BundleBodyError(str(error), where="--focal") from None
     body = load_body(quiet)
     prior = _default_prior(body, quiet)
     if init == "lifter":
@@ -655,15 +664,18 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     sequences = []
     for f in tqdm(files, desc="sequences", disable=quiet):
         clip = make_benchmark_clip(body, f, observation, fps, seed, max_frames=max_frames)
-        result, _ = run_rows(body, clip, initialise, prior, chosen, weights)
+        result, _ = run_rows(body, clip, initialise, prior, chosen, weights, focal_px=focal_px)
         sequences.append({"path": str(f), "frames": int(clip.observations.shape[0]),
                           "retarget_residual_mm": clip.retarget_residual_mm, "rows": result})  # fmt: skip
     averaged = average_rows([s["rows"] for s in sequences])
     report = {
         "rows": averaged, "sequences": sequences, "observation": observation, "fps": fps, "seed": seed,
-        "preset": preset_name, "init": init, "version": __version__,
+        "preset": preset_name, "init": init, "version": __version__, "focal_px": focal_px,
+        "settings": settings_dict(weights, SolverConfig()),
     }  # fmt: skip
-    typer.echo(format_table(averaged, f"{len(files)} sequence(s), observation={observation}, fps={fps:g}, seed={seed}, preset={preset_name}"))
+    camera = "weak perspective" if focal_px is None else f"perspective f={focal_px:g} px"
+    typer.echo(format_table(averaged, f"{len(files)} sequence(s), observation={observation}, fps={fps:g}, seed={seed}, preset={preset_name}"
+                            + (f" + {config}" if config is not None else "") + f", {camera}"))  # fmt: skip
     if json_out is not None:
         atomic_write_json(json_out, report)
         if not quiet:
