@@ -113,9 +113,9 @@ class _Accumulator:
         cam: torch.Tensor,
         s: torch.Tensor,
         unary3: tuple[torch.Tensor, torch.Tensor],
-        unary2: tuple[torch.Tensor, torch.Tensor],
+        unary2: tuple[torch.Tensor, torch.Tensor] | None,
         pair3: tuple[torch.Tensor, torch.Tensor],
-        pair2: tuple[torch.Tensor, torch.Tensor],
+        pair2: tuple[torch.Tensor, torch.Tensor] | None,
     ) -> None:
         """Every keypoint term at once, on the rows of the 3D keypoints ``X (T, r = 3K)``.
 
@@ -126,13 +126,19 @@ class _Accumulator:
         Each term is ``(d, w)``: ``rho'`` and curvature weights, energy weights folded in; unary ``(T, r)``
         (3D: E_I, 2D: E_R), pair ``(T-1, r)`` for ``row(z_t) - row(z_t-1)`` (E_T's 3D and 2D parts).
         A frame's rows enter its own block with weight ``unary + pair before + pair after``.
+        ``unary2`` and ``pair2`` None: only the 3D terms (a perspective camera's 2D terms are not scaled 3D
+        rows; :meth:`image_terms` assembles them).
         """
         T, _, nb = P.shape
         S = Q.shape[-1]
+        image = unary2 is not None and pair2 is not None
         W3, G3 = unary3[1].clone(), unary3[0].clone()
-        W2, G2 = unary2[1].clone(), unary2[0].clone()
+        families = [(W3, G3, pair3)]
+        if image:
+            W2, G2 = unary2[1].clone(), unary2[0].clone()
+            families.append((W2, G2, pair2))
         if T > 1:
-            for W, G, (pd, pw) in ((W3, G3, pair3), (W2, G2, pair2)):
+            for W, G, (pd, pw) in families:
                 W[1:] += pw
                 W[:-1] += pw
                 G[1:] += pd
@@ -141,36 +147,47 @@ class _Accumulator:
         Pt, camt = P.transpose(1, 2), cam.transpose(1, 2)
         D = self.D
         # (products into fresh tensors, then one strided add: baddbmm_ into a block view loops per frame)
-        D[:, :nb, :nb] += torch.bmm(Pt, P * (W3 + sc * sc * W2)[..., None])
-        pose_camera = torch.bmm(Pt, cam * (sc * W2)[..., None])  # (T, 3B, 3)
-        D[:, :nb, nb:] += pose_camera
-        D[:, nb:, :nb] += pose_camera.transpose(1, 2)
-        D[:, nb:, nb:] += torch.bmm(camt, cam * W2[..., None])
-        self.gz[:, :nb] += torch.bmm(Pt, (G3 + sc * G2)[..., None]).squeeze(-1)
-        self.gz[:, nb:] += torch.bmm(camt, G2[..., None]).squeeze(-1)
+        D[:, :nb, :nb] += torch.bmm(Pt, P * ((W3 + sc * sc * W2) if image else W3)[..., None])
+        self.gz[:, :nb] += torch.bmm(Pt, ((G3 + sc * G2) if image else G3)[..., None]).squeeze(-1)
+        if image:
+            pose_camera = torch.bmm(Pt, cam * (sc * W2)[..., None])  # (T, 3B, 3)
+            D[:, :nb, nb:] += pose_camera
+            D[:, nb:, :nb] += pose_camera.transpose(1, 2)
+            D[:, nb:, nb:] += torch.bmm(camt, cam * W2[..., None])
+            self.gz[:, nb:] += torch.bmm(camt, G2[..., None]).squeeze(-1)
         # Shape: 3D rows Q, 2D rows s Q.  C_t = J_t^T [W_t Jb_t - P_t Jb_t-1 - P_t+1 Jb_t+1] per row family.
-        SQ = s[:, None, None] * Q
-        M3, M2 = Q * W3[..., None], SQ * W2[..., None]
-        self.E.addmm_((Q * unary3[1][..., None]).reshape(-1, S).T, Q.reshape(-1, S))
-        self.E.addmm_((SQ * unary2[1][..., None]).reshape(-1, S).T, SQ.reshape(-1, S))
-        self.gb.addmv_(Q.reshape(-1, S).T, unary3[0].reshape(-1))
-        self.gb.addmv_(SQ.reshape(-1, S).T, unary2[0].reshape(-1))
+        M3 = Q * W3[..., None]
+        shape_families = [(M3, Q, unary3, pair3)]
+        if image:
+            SQ = s[:, None, None] * Q
+            M2 = SQ * W2[..., None]
+            shape_families.append((M2, SQ, unary2, pair2))
+        for _, J, (ud, uw), _ in shape_families:
+            self.E.addmm_((J * uw[..., None]).reshape(-1, S).T, J.reshape(-1, S))
+            self.gb.addmv_(J.reshape(-1, S).T, ud.reshape(-1))
         if T > 1:
-            (p3d, p3w), (p2d, p2w) = pair3, pair2
+            p3w = pair3[1]
             sa, sb = sc[1:], sc[:-1]
             L = self.L
-            L[:, :nb, :nb] -= torch.bmm(Pt[1:], P[:-1] * (p3w + sa * sb * p2w)[..., None])
-            L[:, :nb, nb:] -= torch.bmm(Pt[1:], cam[:-1] * (sa * p2w)[..., None])
-            L[:, nb:, :nb] -= torch.bmm(camt[1:], P[:-1] * (sb * p2w)[..., None])
-            L[:, nb:, nb:] -= torch.bmm(camt[1:], cam[:-1] * p2w[..., None])
-            for M, J, pd, pw in ((M3, Q, p3d, p3w), (M2, SQ, p2d, p2w)):
+            if image:
+                p2w = pair2[1]
+                L[:, :nb, :nb] -= torch.bmm(Pt[1:], P[:-1] * (p3w + sa * sb * p2w)[..., None])
+                L[:, :nb, nb:] -= torch.bmm(Pt[1:], cam[:-1] * (sa * p2w)[..., None])
+                L[:, nb:, :nb] -= torch.bmm(camt[1:], P[:-1] * (sb * p2w)[..., None])
+                L[:, nb:, nb:] -= torch.bmm(camt[1:], cam[:-1] * p2w[..., None])
+            else:
+                L[:, :nb, :nb] -= torch.bmm(Pt[1:], P[:-1] * p3w[..., None])
+            for M, J, _, (pd, pw) in shape_families:
                 M[1:] -= J[:-1] * pw[..., None]
                 M[:-1] -= J[1:] * pw[..., None]
                 Bd = (J[1:] - J[:-1]).reshape(-1, S)
                 self.E.addmm_((Bd * pw.reshape(-1, 1)).T, Bd)
                 self.gb.addmv_(Bd.T, pd.reshape(-1))
-        self.C[:, :nb] += torch.bmm(Pt, M3 + sc[..., None] * M2)
-        self.C[:, nb:] += torch.bmm(camt, M2)
+        if image:
+            self.C[:, :nb] += torch.bmm(Pt, M3 + sc[..., None] * M2)
+            self.C[:, nb:] += torch.bmm(camt, M2)
+        else:
+            self.C[:, :nb] += torch.bmm(Pt, M3)
 
     def image_terms(
         self,
@@ -303,7 +320,7 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
         dx_dX, dx_dcam = projection_jacobians(X, params.camera, problem.focal, problem.principal)  # (T, K, 2, 3)
         P2 = torch.matmul(dx_dX, P.reshape(T, K, 3, 3 * B)).reshape(T, 2 * K, 3 * B)
         Q2 = torch.matmul(dx_dX, Q.reshape(T, K, 3, S)).reshape(T, 2 * K, S)
-        acc.keypoint_terms(P, Q, cam, s, unary3, none, pair3, none_pair)
+        acc.keypoint_terms(P, Q, cam, s, unary3, None, pair3, None)
         acc.image_terms(P2, Q2, dx_dcam.reshape(T, 2 * K, 3), unary2, pair2)
     else:
         acc.keypoint_terms(P, Q, cam, s, unary3, unary2, pair3, pair2)
