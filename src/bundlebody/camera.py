@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "default_focal",
     "fit_weak_perspective",
     "perspective_project",
     "project",
@@ -101,18 +102,23 @@ def weak_perspective_jacobians(points: Tensor, camera: Tensor) -> tuple[Tensor, 
     return d_points, d_camera
 
 
+def default_focal(image_size: tuple[float, float]) -> float:
+    """The assumed focal length, px, when none is known: the image's longest side (a 53.13 degree field of
+    view along it, a common phone or action-camera lens)."""
+    return float(max(float(image_size[0]), float(image_size[1])))
+
+
 def resolve_focal(focal: str | float | None, image_size: tuple[float, float]) -> float | None:
     """A focal-length option -> px or None (weak perspective).
 
-    ``"auto"``: the image's longest side in px (a 53 degree field of view across it, a common phone or
-    action-camera lens; a wrong guess matters little, since perspective only changes the image of a body
-    in proportion to its depth extent over its distance); ``"none"`` or None: weak perspective; a positive
-    number, or its text: itself. Raises ``ValueError`` otherwise.
+    ``"auto"``: :func:`default_focal` (a wrong guess matters little, since perspective only changes the
+    image of a body in proportion to its depth extent over its distance); ``"none"`` or None: weak
+    perspective; a positive number, or its text: itself. Raises ``ValueError`` otherwise.
     """
     if focal is None or (isinstance(focal, str) and focal.strip().lower() == "none"):
         return None
     if isinstance(focal, str) and focal.strip().lower() == "auto":
-        longest = float(max(image_size))
+        longest = default_focal(image_size)
         if not longest > 0:
             raise ValueError(f"focal 'auto' needs a positive image size, got {image_size}")
         return longest
@@ -128,6 +134,12 @@ def resolve_focal(focal: str | float | None, image_size: tuple[float, float]) ->
 MIN_DEPTH_RATIO = 0.1
 """:func:`project` clamps a point's depth over the root's, ``1 + s X[2] / f``, at this (a point at or behind
 the camera has no image; the body model's ~1 m extent never comes near it at a plausible depth)."""
+
+
+def _check_perspective(points: Tensor, camera: Tensor, focal: float, principal: Tensor | None) -> None:
+    _check_points_and_camera(points, camera)
+    if principal is None or not focal > 0:
+        raise ValueError(f"perspective projection needs a positive focal and a principal point, got {focal}, {principal}")
 
 
 def _depth_ratio(points: Tensor, camera: Tensor, focal: float) -> Tensor:
@@ -149,9 +161,7 @@ def project(points: Tensor, camera: Tensor, focal: float | None = None, principa
     """
     if focal is None:
         return weak_perspective_project(points, camera)
-    _check_points_and_camera(points, camera)
-    if principal is None or not focal > 0:
-        raise ValueError(f"perspective projection needs a positive focal and a principal point, got {focal}, {principal}")
+    _check_perspective(points, camera, focal, principal)
     c = principal.to(points.dtype)
     u = camera[..., None, 0:1] * points[..., :2] + camera[..., None, 1:3] - c
     return c + u / _depth_ratio(points, camera, focal)[..., None]
@@ -166,9 +176,7 @@ def projection_jacobians(points: Tensor, camera: Tensor, focal: float | None = N
     """
     if focal is None:
         return weak_perspective_jacobians(points, camera)
-    _check_points_and_camera(points, camera)
-    if principal is None or not focal > 0:
-        raise ValueError(f"perspective projection needs a positive focal and a principal point, got {focal}, {principal}")
+    _check_perspective(points, camera, focal, principal)
     batch = _batch_shape(("points", points.shape[:-2]), ("camera", camera.shape[:-1]))
     k = points.shape[-2]
     s = camera[..., None, 0].expand(*batch, k)  # (..., K)

@@ -257,7 +257,6 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     import torch
     from tqdm import tqdm
 
-    from bundlebody.camera import resolve_focal
     from bundlebody.config import SolverConfig, load_settings, preset
     from bundlebody.fitting import fit_keypoints
     from bundlebody.io.fits import write_fit
@@ -275,10 +274,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     if keypoints.shape[0] == 0:
         raise BundleBodyError("the keypoint file has no frames", where=str(input))
     image_size = _image_size(sequence, keypoints, input, quiet)
-    try:
-        focal_px = resolve_focal(focal, image_size)
-    except ValueError as error:
-        raise BundleBodyError(str(error), where="--focal") from None
+    focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
     prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
     start = _initialisation(init, body, keypoints)
@@ -303,6 +299,16 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
             f"{result.frames} frames, energy {result.report.initial_energy:.4g} -> {result.energy_total:.4g} "
             f"in {len(result.report.iterations)} iterations ({result.report.seconds:.2f} s); wrote {npz} and {summary}"
         )
+
+
+def _focal_px(focal: str, image_size: tuple[float, float]) -> float | None:
+    """The ``--focal`` option in px (None: weak perspective), or a one-line error naming it."""
+    from bundlebody.camera import resolve_focal
+
+    try:
+        return resolve_focal(focal, image_size)
+    except ValueError as error:
+        raise BundleBodyError(str(error), where="--focal") from None
 
 
 def _image_size(sequence, keypoints, input, quiet) -> tuple[float, float]:
@@ -631,7 +637,6 @@ def benchmark_mocap(
 def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name, max_frames, init, quiet, config=None, focal="none") -> None:
     from tqdm import tqdm
 
-    from bundlebody.camera import resolve_focal
     from bundlebody.config import SolverConfig, load_settings, preset, settings_dict
     from bundlebody.eval.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, make_benchmark_clip, run_rows
     from bundlebody.io.atomic import atomic_write_json
@@ -649,10 +654,7 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     weights = preset(preset_name)
     if config is not None:
         weights, _ = load_settings(config, weights, SolverConfig())
-    try:
-        focal_px = resolve_focal(focal, IMAGE_SIZE)
-    except ValueError as error:
-        raise BundleBodyError(str(error), where="--focal") from None
+    focal_px = _focal_px(focal, IMAGE_SIZE)
     body = load_body(quiet)
     prior = _default_prior(body, quiet)
     if init == "lifter":

@@ -39,6 +39,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from bundlebody.camera import resolve_focal
 from bundlebody.errors import BundleBodyError
 from bundlebody.eval.metrics import mpjpe, pa_mpjpe, paired_difference, summarise
 from bundlebody.eval.triangulation import (
@@ -408,8 +409,6 @@ def run_check(
     sizes = [(int(i.width), int(i.height)) for i in infos]
     cameras = clip_cameras(folder, sizes)
     reference = triangulate_people(sequences, cameras)
-
-    from bundlebody.camera import resolve_focal
 
     focal_px = float(cameras[0].K[0, 0]) if focal == "calibrated" else resolve_focal(focal, sizes[0])
     name = f"fit_{preset}_f{focal}" + ("" if max_frames is None else f"_{max_frames}")

@@ -131,19 +131,17 @@ def load_clip(path: str | Path, decimate: int = 1, focal: float | None = None) -
         out["fps"] = np.array(np.nan if fps_assumed else fps_file / int(decimate), dtype=np.float64)
     fitted = float(np.asarray(data["focal_px"])) if "focal_px" in data else math.nan
     if focal is None and math.isfinite(fitted):
-        focal = fitted  # the fit was perspective: its camera has this focal length
-        notes.append(f"root depth from the fit's own focal length, {fitted:g} px")
-        fitted_used = True
+        f = fitted  # the fit was perspective: its camera has this focal length
+        notes.append(f"root depth from the fit's own focal length, {f:g} px")
     else:
-        fitted_used = False
-    f = default_focal(image_size) if focal is None else float(focal)
+        f = default_focal(image_size) if focal is None else float(focal)
+        if focal is None:
+            notes.append(
+                f"root depth from an assumed focal length of {f:g} px (the image's longest side, "
+                f"{field_of_view_deg(f, max(image_size)):.1f} degree field of view); pass --focal PX if you know it"
+            )
     if not (math.isfinite(f) and f > 0):
         raise BundleBodyError(f"the focal length must be a positive number of pixels, got {focal}", where="--focal")
-    if focal is None and not fitted_used:
-        notes.append(
-            f"root depth from an assumed focal length of {f:g} px (the image's longest side, "
-            f"{field_of_view_deg(f, max(image_size)):.1f} degree field of view); pass --focal PX if you know it"
-        )
     try:
         translation = root_translation(out["camera"], image_size, f)
     except BundleBodyError as error:

@@ -45,6 +45,7 @@ import math
 
 import numpy as np
 
+from bundlebody.camera import default_focal
 from bundlebody.errors import BundleBodyError
 
 UP_AXES = ("y", "z")
@@ -64,11 +65,6 @@ def camera_to_world(up: str) -> np.ndarray:
         return CAMERA_TO_WORLD[up].copy()
     except KeyError:
         raise BundleBodyError(f"unknown up axis {up!r} (choose from {', '.join(UP_AXES)})", where="--up") from None
-
-
-def default_focal(image_size) -> float:
-    """The default focal length, px: the image's longest side (53.13 degree field of view along it)."""
-    return float(max(float(image_size[0]), float(image_size[1])))
 
 
 def field_of_view_deg(focal: float, side_px: float) -> float:
