@@ -25,7 +25,8 @@ the annotated / mocap points, not learned regressors.
 
 from __future__ import annotations
 
-import importlib
+import builtins
+import collections
 import io
 import pickle
 import zipfile
@@ -152,6 +153,7 @@ class _Sparse(_Placeholder):
         fmt = self.global_name.rsplit(".", 1)[-1][:3]
         if len(shape) != 2:
             raise _Unreadable(f"{self.global_name} object without a 2D shape")
+        _shape_elements(shape, self.global_name)  # densified below: bounded before allocating
         if fmt in ("csc", "csr") and all(k in s for k in ("data", "indices", "indptr")):
             cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
             parts = (np.asarray(s["data"]), np.asarray(s["indices"]), np.asarray(s["indptr"]))
@@ -162,10 +164,127 @@ class _Sparse(_Placeholder):
         raise _Unreadable(f"unsupported sparse matrix {self.global_name} (state keys {sorted(s)})")
 
 
-_SAFE_BUILTINS = frozenset(
-    "object set frozenset slice complex bytearray bytes list dict tuple int float str bool long unicode".split()
-)
-_NUMPY_FUNCTIONS = frozenset(("_reconstruct", "scalar", "_frombuffer"))
+# The pickle allow-list. A pickle stream can call any global the unpickler hands it (REDUCE, NEWOBJ,
+# BUILD), so only exactly what real SMPL-family files need is handed out, and every callable among it is a
+# wrapper that checks its arguments: ndarray reconstruction of plain ``ndarray`` only (never ``memmap`` or
+# another subclass, whose constructors open files), dtypes from their text code, scalars and buffers from
+# bytes, ``copyreg._reconstructor`` only onto ``object`` (old scipy sparse pickles), ``bytes`` / ``bytearray``
+# only from existing data (never from a size: ``bytearray(10**12)`` would allocate). chumpy objects and
+# sparse matrices become inert placeholders; any other global becomes an inert placeholder too, so a key
+# holding one is reported as unreadable. Nothing here can open a file, import a module or run code.
+
+MAX_ARRAY_ELEMENTS = 1 << 26
+"""Largest array a model file may hold, elements (67M; SMPL-X's largest, posedirs, has 15M)."""
+MAX_MODEL_BYTES = 1 << 30
+"""Largest model file, and largest total decompressed size of an npz's arrays, bytes (1 GiB)."""
+
+
+class _NdarrayName:
+    """Stands for ``numpy.ndarray`` in a stream: only ``_reconstruct`` may use it (it is not the class)."""
+
+
+def _shape_elements(shape: Any, what: str) -> int:
+    if not isinstance(shape, tuple) or not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n for n in shape):
+        raise _Unreadable(f"{what}: shape {shape!r} is not a tuple of sizes")
+    count = 1
+    for n in shape:
+        count *= n
+    if count > MAX_ARRAY_ELEMENTS:
+        raise _Unreadable(f"{what}: {count} elements is more than a model file holds ({MAX_ARRAY_ELEMENTS})")
+    return count
+
+
+def _safe_reconstruct(subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
+    """numpy's ``_reconstruct(ndarray, (0,), b'b')``: an empty plain array that ``__setstate__`` then fills."""
+    if subtype is not _NdarrayName:
+        raise _Unreadable(f"array reconstruction of {getattr(subtype, 'global_name', type(subtype).__name__)} refused")
+    if _shape_elements(shape, "array") > 1:
+        raise _Unreadable("array reconstruction with a non-empty shape refused")
+    return np.ndarray.__new__(np.ndarray, shape, dtype=_safe_dtype(dtype))
+
+
+def _safe_dtype(code: Any, align: Any = False, copy: Any = False) -> np.dtype:
+    """``numpy.dtype(code)`` for a text code (``'f8'``, ``'<i4'``, ``'O'``, ``b'b'``)."""
+    if isinstance(code, np.dtype):
+        return code
+    if isinstance(code, bytes):
+        code = code.decode("latin1")
+    if not isinstance(code, str) or len(code) > 16:
+        raise _Unreadable(f"dtype from {type(code).__name__} refused")
+    try:
+        return np.dtype(code)
+    except TypeError as error:
+        raise _Unreadable(f"dtype {code!r}: {error}") from None
+
+
+def _safe_scalar(dtype: Any, data: Any = None) -> Any:
+    """numpy's ``scalar(dtype, bytes)``: a numpy scalar from its raw bytes."""
+    if not isinstance(dtype, np.dtype) or dtype.hasobject or not isinstance(data, bytes) or len(data) != dtype.itemsize:
+        raise _Unreadable("numpy scalar from anything but its raw bytes refused")
+    return np.frombuffer(data, dtype=dtype)[0]
+
+
+def _safe_frombuffer(buffer: Any, dtype: Any, shape: Any, order: Any = "C") -> np.ndarray:
+    """numpy's ``_frombuffer`` (pickle protocol 5): an array over bytes held in the stream."""
+    if isinstance(buffer, pickle.PickleBuffer):
+        buffer = bytes(buffer.raw())
+    if not isinstance(buffer, (bytes, bytearray)) or not isinstance(dtype, np.dtype) or dtype.hasobject or order not in ("C", "F"):
+        raise _Unreadable("array from a buffer refused (not bytes of a plain dtype)")
+    _shape_elements(shape, "array")
+    try:
+        return np.frombuffer(buffer, dtype=dtype).reshape(shape, order=order).copy()
+    except ValueError as error:
+        raise _Unreadable(f"array from a buffer: {error}") from None
+
+
+def _safe_copyreg_reconstructor(cls: Any, base: Any, state: Any) -> Any:
+    """``copyreg._reconstructor(cls, object, None)``, as old pickles of scipy sparse matrices use it."""
+    if base is not object or not (isinstance(cls, type) and issubclass(cls, _Placeholder)):
+        raise _Unreadable("copyreg reconstruction outside placeholders refused")
+    return cls()
+
+
+def _safe_bytes(*args: Any) -> bytes:
+    if len(args) > 2 or (args and not isinstance(args[0], (str, bytes, list))):
+        raise _Unreadable("bytes from anything but data refused")
+    if args and isinstance(args[0], list) and len(args[0]) > MAX_MODEL_BYTES:
+        raise _Unreadable("bytes longer than a model file refused")
+    return bytes(*args)
+
+
+def _safe_bytearray(*args: Any) -> bytearray:
+    return bytearray(_safe_bytes(*args))
+
+
+def _safe_encode(text: Any, encoding: Any = "utf-8") -> bytes:
+    """``_codecs.encode(str, 'latin1')``: how protocol-2 pickles of Python 3 store bytes."""
+    if not isinstance(text, str) or encoding not in ("latin1", "latin-1", "utf-8", "utf8"):
+        raise _Unreadable("codec call refused")
+    return text.encode(encoding)
+
+
+_SAFE_BUILTINS = frozenset("object set frozenset slice complex list dict tuple int float str bool".split())
+_ALLOWED_GLOBALS: dict[tuple[str, str], Any] = {
+    ("numpy._core.multiarray", "_reconstruct"): _safe_reconstruct,
+    ("numpy._core.multiarray", "scalar"): _safe_scalar,
+    ("numpy._core.numeric", "_frombuffer"): _safe_frombuffer,
+    ("numpy", "ndarray"): _NdarrayName,
+    ("numpy._core.multiarray", "ndarray"): _NdarrayName,
+    ("numpy", "dtype"): _safe_dtype,
+    ("numpy._core.multiarray", "dtype"): _safe_dtype,
+    ("copy_reg", "_reconstructor"): _safe_copyreg_reconstructor,
+    ("copyreg", "_reconstructor"): _safe_copyreg_reconstructor,
+    ("_codecs", "encode"): _safe_encode,
+    ("__builtin__", "bytes"): _safe_bytes,
+    ("builtins", "bytes"): _safe_bytes,
+    ("__builtin__", "bytearray"): _safe_bytearray,
+    ("builtins", "bytearray"): _safe_bytearray,
+    **{(module, name): getattr(builtins, name) for module in ("__builtin__", "builtins") for name in _SAFE_BUILTINS},
+    ("__builtin__", "unicode"): str,
+    ("__builtin__", "long"): int,
+    ("collections", "OrderedDict"): collections.OrderedDict,
+}
+"""Every global a model pickle may name, and what it gets instead (module names in numpy 2's spelling)."""
 _placeholder_classes: dict[tuple[str, str], type] = {}
 
 
@@ -177,11 +296,11 @@ def _placeholder_class(base: type, module: str, name: str) -> type:
 
 
 class _ModelUnpickler(pickle.Unpickler):
-    """Unpickles model files with no chumpy installed, and without running arbitrary code.
+    """Unpickles model files with no chumpy installed, and without running, opening or importing anything.
 
-    chumpy classes and scipy sparse matrices become placeholders that keep their state; numpy arrays
-    and a few harmless builtins load as usual (``numpy.core`` is mapped to numpy 2's ``numpy._core``);
-    any other global becomes an inert placeholder, so a key holding one is reported as unreadable.
+    Globals resolve through ``_ALLOWED_GLOBALS`` (``numpy.core`` is read as numpy 2's ``numpy._core``);
+    chumpy classes and scipy sparse matrices become placeholders that keep their state; any other global
+    becomes an inert placeholder, so a key holding one is reported as unreadable.
     """
 
     def find_class(self, module: str, name: str) -> Any:
@@ -190,31 +309,15 @@ class _ModelUnpickler(pickle.Unpickler):
             return _placeholder_class(_Chumpy, module, name)
         if module.startswith("scipy.sparse") and name.endswith(("_matrix", "_array")):
             return _placeholder_class(_Sparse, module, name)
-        if root == "numpy":
-            return self._numpy_global(module, name)
-        if module in ("__builtin__", "builtins") and name in _SAFE_BUILTINS:
-            return super().find_class(module, name)
-        if (module, name) in (("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor"), ("_codecs", "encode")):
-            return super().find_class(module, name)
-        if (module, name) in (("collections", "OrderedDict"), ("collections", "defaultdict")):
-            return super().find_class(module, name)
+        if module == "numpy.core" or module.startswith("numpy.core."):
+            module = "numpy._core" + module[len("numpy.core") :]
+        allowed = _ALLOWED_GLOBALS.get((module, name))
+        if allowed is not None:
+            return allowed
         return _placeholder_class(_Placeholder, module, name)
 
-    def _numpy_global(self, module: str, name: str) -> Any:
-        if module == "numpy.core" or module.startswith("numpy.core."):
-            new = "numpy._core" + module[len("numpy.core") :]
-            try:
-                importlib.import_module(new)
-                module = new
-            except ImportError:  # numpy < 2
-                pass
-        try:
-            obj = getattr(importlib.import_module(module), name)
-        except (ImportError, AttributeError):
-            return _placeholder_class(_Placeholder, module, name)
-        if name in _NUMPY_FUNCTIONS or (isinstance(obj, type) and issubclass(obj, (np.ndarray, np.generic, np.dtype))):
-            return obj
-        return _placeholder_class(_Placeholder, module, name)
+    def persistent_load(self, pid: Any) -> Any:
+        raise pickle.UnpicklingError("persistent ids are not allowed in a model file")
 
 
 def _plain_array(value: Any) -> np.ndarray:
@@ -242,22 +345,28 @@ def _plain_value(value: Any) -> Any:
 
 def _read_pickle(path: Path) -> Any:
     with open(path, "rb") as fh:
-        return _ModelUnpickler(fh, encoding="latin1").load()
+        return _ModelUnpickler(io.BytesIO(fh.read(MAX_MODEL_BYTES + 1)), encoding="latin1").load()
 
 
 def _read_npz(path: Path) -> dict[str, Any]:
     """Every array of an npz; object arrays go through the safe unpickler instead of ``np.load``'s pickle."""
     out: dict[str, Any] = {}
     with zipfile.ZipFile(path) as zf:
-        for member in zf.namelist():
-            if not member.endswith(".npy"):
-                continue
-            fh = io.BytesIO(zf.read(member))
+        members = [info for info in zf.infolist() if info.filename.endswith(".npy")]
+        declared = sum(info.file_size for info in members)
+        if declared > MAX_MODEL_BYTES:  # a zip bomb is refused before anything is decompressed
+            raise ValueError(f"its arrays declare {declared} bytes uncompressed, more than a model file holds ({MAX_MODEL_BYTES})")
+        for info in members:
+            member = info.filename
+            with zf.open(info) as stream:  # read at most the declared size, whatever the stream says
+                fh = io.BytesIO(stream.read(info.file_size + 1))
             version = np.lib.format.read_magic(fh)
             if version == (1, 0):
-                _, _, dtype = np.lib.format.read_array_header_1_0(fh)
+                shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
             else:  # 2.0 and 3.0 share the layout (3.0 only allows utf-8 field names)
-                _, _, dtype = np.lib.format.read_array_header_2_0(fh)
+                shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+            if _shape_elements(tuple(shape), member) * dtype.itemsize > len(fh.getvalue()) and not dtype.hasobject:
+                raise ValueError(f"{member} declares shape {tuple(shape)} but holds fewer bytes")
             if dtype.hasobject:
                 value = _ModelUnpickler(fh, encoding="latin1").load()
             else:
@@ -282,6 +391,8 @@ def load_smpl_arrays(path: str | Path) -> dict[str, Any]:
         raise BundleBodyError("SMPL model file not found", where=where)
     if not path.is_file():
         raise BundleBodyError("SMPL model path is not a file", where=where)
+    if path.stat().st_size > MAX_MODEL_BYTES:
+        raise BundleBodyError(f"{path.stat().st_size} bytes is more than a model file holds ({MAX_MODEL_BYTES})", where=where)
     try:
         with open(path, "rb") as fh:
             magic = fh.read(4)
