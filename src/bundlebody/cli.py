@@ -608,6 +608,10 @@ from bundlebody.cli_train import init_app, prior_app  # noqa: E402  (training su
 app.add_typer(prior_app, name="prior")
 app.add_typer(init_app, name="init")
 
+from bundlebody.cli_model import model_app  # noqa: E402  (bundlebody model import)
+
+app.add_typer(model_app, name="model")
+
 benchmark_app = typer.Typer(help="Accuracy benchmarks on free real motion (the paper's Table 1 ablation).", no_args_is_help=True)
 app.add_typer(benchmark_app, name="benchmark")
 
