@@ -16,6 +16,7 @@ Every file is written to a temporary name and renamed, so an interrupted run lea
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -32,7 +33,9 @@ from bundlebody.energy.terms import reprojection_energy
 from bundlebody.fitting import Fit, fit_keypoints
 from bundlebody.io.atomic import atomic_write_json
 from bundlebody.io.fits import write_fit
+from bundlebody.io.keypoints import KeypointSequence
 from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.video.track import Track
 
 def inlier_frames(fit: Fit) -> np.ndarray:
     """``(T,)`` bool: frames with a detection whose fitted reprojection error passes the paper's in-the-wild
@@ -51,6 +54,93 @@ def inlier_frames(fit: Fit) -> np.ndarray:
     e_r = reprojection_energy(fit.keypoints_2d.to(torch.float64) * scale, observed[..., :2] * scale, observed[..., 2], 1.0, rho)
     seen = (observed[..., 2] > 0).any(-1)
     return (seen & (e_r < w.tau_R)).numpy()
+
+
+@dataclass(frozen=True)
+class TrackFit:
+    """One tracked person of a sequence and its bundle-adjusted fit (nothing written).
+
+    Attributes:
+        id: the track number (its folder ``tracks/<id>``).
+        track: the tracker's path (:class:`bundlebody.video.track.Track`, over the whole sequence).
+        first_frame: the sequence frame index of the fit's frame 0.
+        fit: the :class:`bundlebody.fitting.Fit` over frames ``first_frame .. first_frame + fit.frames - 1``.
+        observed: ``(fit.frames,)`` bool: the track has a detection in that frame.
+        inliers: ``(fit.frames,)`` bool: the paper's inlier test (:func:`inlier_frames`).
+        row: the track's row of the video summary (``summary.json``'s ``tracks``).
+    """
+
+    id: int
+    track: Track
+    first_frame: int
+    fit: Fit
+    observed: np.ndarray
+    inliers: np.ndarray
+    row: dict
+
+
+def fit_people(
+    sequence: KeypointSequence,
+    image_size: tuple[float, float],
+    body: BodyModel,
+    weights: EnergyWeights,
+    solver_config: SolverConfig = SolverConfig(),
+    prior: GaussianMixture | None = None,
+    preset: str = "h36m",
+    min_track_length: int = 10,
+    max_tracks: int | None = None,
+    initialise: Callable | None = None,
+    focal_px: float | None = None,
+    status: Callable[[str, int, int], None] | None = None,
+    timings: dict[str, float] | None = None,
+) -> list[TrackFit]:
+    """Track every person of sequence and bundle-adjust each track; writes nothing.
+
+    ``image_size`` (width, height) px; ``focal_px``: a perspective camera's focal length px (None: weak
+    perspective); ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter;
+    ``status("fit", done, total)`` reports progress per track; ``timings``, if given, gets ``track_s`` and
+    ``fit_s`` (seconds).
+    """
+    from bundlebody.video.track import candidate_detections, track_keypoints, track_people
+
+    report = status or (lambda stage, done, total: None)
+    timings = {} if timings is None else timings
+    T = sequence.num_frames
+    t0 = time.perf_counter()
+    if T == 0:
+        tracks = []
+    elif T == 1:
+        tracks = _single_frame_tracks(sequence)
+    else:
+        tracks = track_people(sequence, min_length=min(min_track_length, T), max_tracks=max_tracks)
+    timings["track_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if initialise is None:
+        from bundlebody.init.lifter import lifter_initialisation as initialise
+    people: list[TrackFit] = []
+    for number, track in enumerate(tracks):
+        report("fit", number, len(tracks))
+        keypoints = torch.from_numpy(track_keypoints(sequence, track)).to(torch.float64)
+        init = initialise(body, keypoints)
+        candidates = torch.from_numpy(candidate_detections(sequence, tracks, number)).to(torch.float64) if sequence.max_people > 0 else None
+        fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates,
+                            focal_px=focal_px)  # fmt: skip
+        inliers = inlier_frames(fit)
+        row = {
+            "id": number,
+            "first_frame": int(track.first),
+            "last_frame": int(track.last),
+            "tracked_frames": int(track.length),
+            "path_cost_px2": float(track.cost),
+            "E_norm": float(fit.energy_norm) if np.isfinite(fit.energy_norm) else None,
+            "inlier_frames": int(inliers.sum()),
+            "inlier_mask": inliers.astype(int).tolist(),
+            "fits": str(Path("tracks") / f"{number}" / "fits.npz"),
+        }
+        people.append(TrackFit(id=number, track=track, first_frame=0, fit=fit, observed=track.indices >= 0, inliers=inliers, row=row))
+    report("fit", len(tracks), len(tracks))
+    timings["fit_s"] = time.perf_counter() - t0
+    return people
 
 
 def fit_video(
@@ -80,7 +170,6 @@ def fit_video(
     """
     from bundlebody.video.decode import probe
     from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
-    from bundlebody.video.track import candidate_detections, track_keypoints, track_people
 
     video, out = Path(video), Path(out)
     report = status or (lambda stage, done, total: None)
@@ -110,40 +199,12 @@ def fit_video(
     image_size = (float(info.width), float(info.height))
     fps = info.fps
 
-    t0 = time.perf_counter()
-    tracks = track_people(sequence, min_length=min(min_track_length, T), max_tracks=max_tracks) if T > 1 else _single_frame_tracks(sequence)
-    timings["track_s"] = time.perf_counter() - t0
-
-    if initialise is None:
-        from bundlebody.init.lifter import lifter_initialisation as initialise
-    t0 = time.perf_counter()
-    fits: list[Fit] = []
-    track_rows = []
-    for number, track in enumerate(tracks):
-        report("fit", number, len(tracks))
-        keypoints = torch.from_numpy(track_keypoints(sequence, track)).to(torch.float64)
-        init = initialise(body, keypoints)
-        candidates = torch.from_numpy(candidate_detections(sequence, tracks, number)).to(torch.float64) if sequence.max_people > 0 else None
-        fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates,
-                            focal_px=focal_px)  # fmt: skip
-        directory = out / "tracks" / f"{number}"
-        inliers = inlier_frames(fit)
-        row = {
-            "id": number,
-            "first_frame": int(track.first),
-            "last_frame": int(track.last),
-            "tracked_frames": int(track.length),
-            "path_cost_px2": float(track.cost),
-            "E_norm": float(fit.energy_norm) if np.isfinite(fit.energy_norm) else None,
-            "inlier_frames": int(inliers.sum()),
-            "inlier_mask": inliers.astype(int).tolist(),
-            "fits": str(Path("tracks") / f"{number}" / "fits.npz"),
-        }
-        write_fit(directory, fit, body, fps=fps, extra_summary={"input": str(video), "track": row})
-        fits.append(fit)
-        track_rows.append(row)
-    report("fit", len(tracks), len(tracks))
-    timings["fit_s"] = time.perf_counter() - t0
+    people = fit_people(sequence, image_size, body, weights, solver_config, prior, preset, min_track_length, max_tracks,
+                        initialise, focal_px, status=status, timings=timings)  # fmt: skip
+    fits = [person.fit for person in people]
+    track_rows = [person.row for person in people]
+    for person in people:
+        write_fit(out / "tracks" / f"{person.id}", person.fit, body, fps=fps, extra_summary={"input": str(video), "track": person.row})
 
     t0 = time.perf_counter()
     from bundlebody.viz.overlay import render_overlay
@@ -182,4 +243,4 @@ def is_video(path: Path) -> bool:
     return Path(path).suffix.lower() in {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".ogv"}
 
 
-__all__ = ["fit_video", "inlier_frames", "is_video"]
+__all__ = ["TrackFit", "fit_people", "fit_video", "inlier_frames", "is_video"]
