@@ -168,8 +168,26 @@ def test_joint_angle_energy_vs_scipy_mixture() -> None:
             mahalanobis = d @ np.linalg.solve(covs[k], d)
             comps.append(np.log(w[k]) - 0.5 * (3 * math.log(2 * math.pi) + np.log(np.linalg.det(covs[k])) + mahalanobis))
         direct.append(-logsumexp(comps))
-    np.testing.assert_allclose(e.numpy(), 1e-4 * -logsumexp(logs, axis=-1), rtol=1e-12)
-    np.testing.assert_allclose(e.numpy(), 1e-4 * np.array(direct), rtol=1e-12)
+    # E_J is the NLL measured from the floor set by the highest peak: -log sum_k w_k N(mu_k; mu_k, Sigma_k)
+    floor = -logsumexp([np.log(w[k]) + multivariate_normal(means[k], covs[k]).logpdf(means[k]) for k in range(2)])
+    np.testing.assert_allclose(prior.nll_floor, floor, rtol=1e-12)
+    np.testing.assert_allclose(e.numpy(), 1e-4 * (-logsumexp(logs, axis=-1) - floor), rtol=1e-12)
+    np.testing.assert_allclose(e.numpy(), 1e-4 * (np.array(direct) - floor), rtol=1e-12)
+
+
+def test_joint_angle_energy_is_never_negative() -> None:
+    """The floor bounds the NLL from below: random poses, the means, and a narrow well all give E_J >= 0
+    (the raw NLL of the same mixture is negative at its modes, which made E_norm prefer standing still)."""
+    torch.manual_seed(0)
+    D = 6
+    A = torch.randn(3, D, D, dtype=torch.float64)
+    precision = A @ A.transpose(-1, -2) + torch.eye(D, dtype=torch.float64) * torch.tensor([1.0, 50.0, 1e4])[:, None, None]
+    prior = GaussianMixture(torch.log(torch.tensor([0.5, 0.4999, 1e-4], dtype=torch.float64)), torch.randn(3, D, dtype=torch.float64),
+                            torch.linalg.cholesky(precision))  # fmt: skip
+    samples = torch.cat([prior.means, torch.randn(2000, D, dtype=torch.float64), prior.means + 1e-3 * torch.randn(3, D, dtype=torch.float64)])
+    assert (prior.negative_log_likelihood(prior.means) < 0).any()
+    e = terms.joint_angle_energy(samples, prior, 1.0)
+    assert (e >= 0).all() and e.min() < 5.0
 
 
 def test_trajectory_length() -> None:
@@ -244,7 +262,7 @@ def test_energy_terms_match_their_definitions(anny32, small_clip) -> None:
         "E_R": terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, w.lambda_R, Robust(2.0)),
         "E_I": terms.initialisation_energy(X, problem.keypoints_3d_init, params.shape, problem.init.shape,
                                            w.lambda_I, w.lambda_beta, Robust(0.01), Robust(w.huber_shape)),  # fmt: skip
-        "E_J": w.lambda_J * prior.negative_log_likelihood(params.pose[:, 1:].reshape(T, -1)),
+        "E_J": w.lambda_J * (prior.negative_log_likelihood(params.pose[:, 1:].reshape(T, -1)) - prior.nll_floor),
         "E_T3d": terms.temporal_keypoint_energy(X, w.lambda_1, Robust(0.01)),
         "E_T2d": terms.temporal_keypoint_energy(x, w.lambda_2, Robust(2.0)),
         "E_Tcam": terms.temporal_camera_energy(params.camera / 225.0, w.lambda_3, Robust(w.huber_camera)),

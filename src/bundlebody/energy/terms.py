@@ -81,8 +81,13 @@ def initialisation_energy(
 
 
 def joint_angle_energy(body_pose: torch.Tensor, prior: GaussianMixture, weight: float) -> torch.Tensor:
-    """``lambda_J E_J(theta_t)`` per frame; ``body_pose (T, D)`` rotation vectors of the non-root optimised bones."""
-    return weight * prior.negative_log_likelihood(body_pose)
+    """``lambda_J E_J(theta_t)`` per frame; ``body_pose (T, D)`` rotation vectors of the non-root optimised bones.
+
+    E_J is the GMM's negative log-likelihood measured from its floor (``GaussianMixture.nll_floor``, the
+    bound set by the mixture's highest peak): the paper's E_J up to a constant, so the minimiser is the
+    same, but never negative, so E_norm = E / L (eq. 9) cannot run to minus infinity as the motion L -> 0.
+    """
+    return weight * (prior.negative_log_likelihood(body_pose) - prior.nll_floor)
 
 
 def trajectory_length(keypoints_3d: torch.Tensor) -> torch.Tensor:
