@@ -8,10 +8,30 @@ reader and every hand-built sequence goes through it):
 
 * a keypoint with any NaN/inf (or a value beyond float32 range) in x, y or c gets c = 0 and x = y = 0;
 * c is clipped to ``[0, 1]`` (values above 1 count as 1, negative values as 0);
-* a keypoint with c = 0 is *missing* and has x = y = 0. No NaN ever leaves this module.
+* a keypoint with c = 0 is *missing* and has x = y = 0. No NaN ever leaves this module;
+* a keypoint *far outside the image* -- ``|x| > 10 W`` or ``|y| > 10 H`` for a known image size ``W x H``,
+  else ``|x|`` or ``|y|`` beyond ``MAX_COORDINATE_PX`` (1e6 px) -- is an invalid detection: it becomes
+  missing (c = 0), and one warning per sequence says how many there were (a detector's garbage value at
+  x = -1e30 with c = 0.99 would otherwise dominate the whole fit).
+
+Keypoints, scores and people counts must be real numbers: strings, complex numbers, booleans and Python
+objects are refused (a one-line :class:`~bundlebody.errors.BundleBodyError`), never converted.
 
 Person scores are sanitised the same way (non-finite -> 0, clipped to ``[0, 1]``); padding slots
 (``p >= people[t]``) are all zeros.
+
+Limits, checked *before* anything large is allocated (a file beyond them is refused with a one-line
+error naming the file and the field):
+
+* at most ``MAX_FRAMES`` = 200,000 frames (a COCO ``image_id`` is a frame index, so it must be below
+  that; about 1.9 hours at 30 fps), and at most ``MAX_PERSON_SLOTS`` = 1,000,000 person slots ``T x P``
+  (``P`` is the most people in any frame: e.g. 200,000 frames of 5 people, or 10,000 frames of 100);
+* a JSON file (COCO results, bundlebody JSON, each OpenPose frame) of at most ``MAX_JSON_BYTES`` = 100 MB,
+  with numbers of at most 100 characters; longer clips belong in bundlebody's ``.npz``;
+* an image size of at most ``MAX_IMAGE_SIDE`` = 100,000 px a side;
+* inputs must be regular files (a FIFO, a device such as ``/dev/zero``, or a folder where a file is
+  expected is refused before it is opened); an ``.npz`` is read by :func:`bundlebody.io.npz.read_npz`
+  (declared sizes and array headers checked before reading, no pickles).
 
 Supported inputs (:func:`read_keypoints` picks by path):
 
@@ -41,11 +61,10 @@ Choices made where the inputs are ambiguous:
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import re
-import zipfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -55,6 +74,9 @@ import numpy as np
 from bundlebody.body.model import COCO17_NAMES
 from bundlebody.errors import BundleBodyError
 from bundlebody.io.atomic import atomic_save_npz, atomic_write_json
+from bundlebody.io.npz import check_regular_file, read_npz
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "BODY25_TO_COCO17",
@@ -62,6 +84,11 @@ __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "KeypointSequence",
+    "MAX_COORDINATE_PX",
+    "MAX_FRAMES",
+    "MAX_IMAGE_SIDE",
+    "MAX_JSON_BYTES",
+    "MAX_PERSON_SLOTS",
     "SUPPORTED_FORMATS",
     "read_coco_results",
     "read_keypoints",
@@ -104,30 +131,88 @@ COCO18_TO_COCO17: tuple[int, ...] = (0, 15, 14, 17, 16, 5, 2, 6, 3, 7, 4, 11, 8,
 _OPENPOSE_LAYOUTS = {75: ("BODY_25", BODY25_TO_COCO17), 54: ("COCO-18", COCO18_TO_COCO17)}
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
+MAX_FRAMES = 200_000
+"""Most frames a keypoint file may hold (a COCO ``image_id`` must be below it)."""
+MAX_PERSON_SLOTS = 1_000_000
+"""Most person slots ``T x P`` of a sequence (its keypoints: 204 MB of float32)."""
+MAX_JSON_BYTES = 100_000_000
+"""Largest JSON keypoint file read (parsed JSON takes up to ~10x its size in memory)."""
+MAX_IMAGE_SIDE = 100_000
+"""Largest image width or height, px."""
+MAX_COORDINATE_PX = 1e6
+"""Without an image size, a keypoint with ``|x|`` or ``|y|`` beyond this is invalid (missing)."""
+FAR_OUTSIDE_FACTOR = 10.0
+"""With an image size ``W x H``, a keypoint with ``|x| > 10 W`` or ``|y| > 10 H`` is invalid (missing)."""
+_MAX_NUMBER_CHARS = 100
+_SANITIZE_ROWS = 1 << 16  # keypoints sanitised per slice: float64 scratch stays ~1.5 MB for any clip
+
 
 # --------------------------------------------------------------------------------------------------
 # Sanitisation
 
 
 def sanitize_keypoints(keypoints: Any) -> np.ndarray:
-    """``(..., 3)`` [x, y, c] -> a sanitised float32 copy (see the module docstring for the rules)."""
-    a = np.array(keypoints, dtype=np.float64)
+    """``(..., 3)`` [x, y, c] -> a sanitised float32 copy (see the module docstring for the rules).
+
+    Raises ValueError for a shape without a last axis of 3, or values that are not real numbers.
+    """
+    a = np.asarray(keypoints)
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"keypoints must be real numbers, got dtype {a.dtype}")
     if a.ndim == 0 or a.shape[-1] != 3:
         raise ValueError(f"keypoints must have a last axis of 3 ([x, y, c]), got shape {a.shape}")
-    bad = ~np.all(np.isfinite(a) & (np.abs(a) <= _FLOAT32_MAX), axis=-1)
-    a[..., 2] = np.clip(a[..., 2], 0.0, 1.0)
-    a[bad] = 0.0
-    out = a.astype(np.float32)
-    missing = out[..., 2] == 0  # after the cast, so a c that underflows float32 counts as missing too
-    out[missing] = 0.0
+    out = np.empty(a.shape, dtype=np.float32)
+    rows, out_rows = a.reshape(-1, 3), out.reshape(-1, 3)
+    for start in range(0, rows.shape[0], _SANITIZE_ROWS):
+        part = np.array(rows[start : start + _SANITIZE_ROWS], dtype=np.float64)
+        bad = ~np.all(np.isfinite(part) & (np.abs(part) <= _FLOAT32_MAX), axis=-1)
+        part[:, 2] = np.clip(part[:, 2], 0.0, 1.0)
+        part[bad] = 0.0
+        cast = part.astype(np.float32)
+        cast[cast[:, 2] == 0] = 0.0  # after the cast, so a c that underflows float32 counts as missing too
+        out_rows[start : start + _SANITIZE_ROWS] = cast
     return out
+
+
+def _drop_far_outside(kp: np.ndarray, image_size: np.ndarray | None, where: str | None) -> None:
+    """Make keypoints far outside the image missing, in place (``kp``: sanitised ``(T, P, 17, 3)``)."""
+    if kp.size == 0:
+        return
+    if image_size is None:
+        limit_x = limit_y = MAX_COORDINATE_PX
+        rule = f"beyond {MAX_COORDINATE_PX:g} px (no image size is known)"
+    else:
+        limit_x, limit_y = FAR_OUTSIDE_FACTOR * float(image_size[0]), FAR_OUTSIDE_FACTOR * float(image_size[1])
+        rule = f"more than {FAR_OUTSIDE_FACTOR:g}x the image size ({int(image_size[0])} x {int(image_size[1])}) from its origin"
+    far = (kp[..., 2] > 0) & ((np.abs(kp[..., 0]) > limit_x) | (np.abs(kp[..., 1]) > limit_y))
+    count = int(np.count_nonzero(far))
+    if not count:
+        return
+    t, p, k = (int(i[0]) for i in np.nonzero(far))
+    x, y = float(kp[t, p, k, 0]), float(kp[t, p, k, 1])
+    kp[far] = 0.0
+    log.warning(
+        "%s%d keypoint(s) lie %s and are treated as missing (first: frame %d, person %d, %s at x=%g, y=%g)",
+        f"{where}: " if where else "", count, rule, t, p, COCO17_NAMES[k], x, y,
+    )
+
+
+def _shown(value: Any) -> str:
+    """A value for an error message: arrays as plain lists, so 1e300 reads as 1e+300."""
+    return repr(value.tolist()) if isinstance(value, np.ndarray) else repr(value)
 
 
 def sanitize_scores(scores: Any) -> np.ndarray:
     """Person scores -> a float32 copy with non-finite values set to 0 and the rest clipped to [0, 1]."""
-    s = np.array(scores, dtype=np.float64)
+    s = np.asarray(scores)
+    if s.dtype.kind not in "fiu":
+        raise ValueError(f"scores must be real numbers, got dtype {s.dtype}")
+    s = np.array(s, dtype=np.float64)
     s[~np.isfinite(s)] = 0.0
     return np.clip(s, 0.0, 1.0).astype(np.float32)
+
+
+_KIND_NAMES = {"U": "text", "S": "bytes", "c": "complex numbers", "b": "booleans", "O": "Python objects", "V": "raw bytes"}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -166,49 +251,63 @@ class KeypointSequence:
             return BundleBodyError(message, where=where)
 
         try:
-            kp = np.asarray(self.keypoints, dtype=np.float64)
+            kp = np.asarray(self.keypoints)
         except (TypeError, ValueError) as e:
             raise fail(f"keypoints must be numbers: {e}") from None
+        if kp.dtype.kind not in "fiu":
+            raise fail(f"keypoints must be real numbers, got dtype {kp.dtype} ({_KIND_NAMES.get(kp.dtype.kind, 'not numbers')})")
         if kp.ndim != 4 or kp.shape[2:] != (NUM_KEYPOINTS, 3):
             raise fail(f"keypoints must have shape (T, P, {NUM_KEYPOINTS}, 3), got {kp.shape}")
         t, p = kp.shape[:2]
         try:
-            scores = np.asarray(self.scores, dtype=np.float64)
+            scores = np.asarray(self.scores)
         except (TypeError, ValueError) as e:
             raise fail(f"scores must be numbers: {e}") from None
+        if scores.dtype.kind not in "fiu":
+            raise fail(f"scores must be real numbers, got dtype {scores.dtype} ({_KIND_NAMES.get(scores.dtype.kind, 'not numbers')})")
         if scores.shape != (t, p):
             raise fail(f"scores must have shape (T, P) = ({t}, {p}), got {scores.shape}")
         people = np.asarray(self.people)
         if people.shape != (t,):
             raise fail(f"people must have shape (T,) = ({t},), got {people.shape}")
-        if people.dtype.kind == "f" and np.all(np.isfinite(people)) and np.all(people == np.round(people)):
+        if people.dtype.kind == "f":
+            if t and not (np.all(np.isfinite(people)) and np.all(people == np.round(people))):
+                raise fail(f"people must be integers, got values such as {people[~(np.isfinite(people) & (people == np.round(people)))][0]!r}")
+            if t and (people.min() < 0 or people.max() > p):
+                raise fail(f"people counts must lie in [0, P={p}], got values in [{people.min():g}, {people.max():g}]")
             people = people.astype(np.int64)
         if people.dtype.kind not in "iu":
             raise fail(f"people must be integers, got dtype {people.dtype}")
-        people = people.astype(np.int64)
         if t and (people.min() < 0 or people.max() > p):
             raise fail(f"people counts must lie in [0, P={p}], got values in [{people.min()}, {people.max()}]")
-
-        kp = sanitize_keypoints(kp)
-        scores = sanitize_scores(scores)
-        padding = np.arange(p)[None, :] >= people[:, None]
-        kp[padding] = 0.0
-        scores[padding] = 0.0
+        people = people.astype(np.int64)
 
         image_size = self.image_size
         if image_size is not None:
             try:
-                size = np.asarray(image_size, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise fail(f"image_size must be [width, height] in pixels or None, got {image_size!r}") from None
+                raw = np.asarray(image_size)
+                size = raw.astype(np.float64) if raw.dtype.kind in "fiu" else None
+            except (TypeError, ValueError, OverflowError):
+                size = None
+            if size is None:
+                raise fail(f"image_size must be [width, height] in pixels or None, got {_shown(image_size)}")
             if (
                 size.shape != (2,)
                 or not np.all(np.isfinite(size))
                 or np.any(size <= 0)
                 or np.any(size != np.round(size))
             ):
-                raise fail(f"image_size must be [width, height], two positive integers, got {image_size!r}")
+                raise fail(f"image_size must be [width, height], two positive integers, got {_shown(image_size)}")
+            if np.any(size > MAX_IMAGE_SIDE):
+                raise fail(f"image_size {_shown(image_size)} is beyond the {MAX_IMAGE_SIDE:,}-pixel limit of a side")
             image_size = size.astype(np.int64)
+
+        kp = sanitize_keypoints(kp)
+        scores = sanitize_scores(scores)
+        padding = np.arange(p)[None, :] >= people[:, None]
+        kp[padding] = 0.0
+        scores[padding] = 0.0
+        _drop_far_outside(kp, image_size, where)
 
         fps = self.fps
         if fps is not None:
@@ -237,17 +336,29 @@ class KeypointSequence:
         fps: float | None = None,
         source: str | os.PathLike[str] = "",
     ) -> "KeypointSequence":
-        """Build a sequence from per-frame lists of ``(keypoints (17, 3), score)`` pairs."""
+        """Build a sequence from per-frame lists of ``(keypoints (17, 3), score)`` pairs.
+
+        Refuses (BundleBodyError) more than ``MAX_PERSON_SLOTS`` frames x most people, before allocating.
+        """
         t = len(frames)
         p = max((len(f) for f in frames), default=0)
-        keypoints = np.zeros((t, p, NUM_KEYPOINTS, 3), dtype=np.float64)
+        if t * p > MAX_PERSON_SLOTS:
+            raise BundleBodyError(
+                f"{t:,} frames x {p:,} people (the most in one frame) is more than the {MAX_PERSON_SLOTS:,} "
+                "person slots bundlebody holds in memory",
+                where=os.fspath(source) or None,
+            )
+        # float32 from the start: a value beyond float32's range becomes inf here and is made missing by
+        # sanitisation, exactly as it would be from float64.
+        keypoints = np.zeros((t, p, NUM_KEYPOINTS, 3), dtype=np.float32)
         scores = np.zeros((t, p), dtype=np.float64)
         people = np.zeros(t, dtype=np.int64)
-        for i, frame in enumerate(frames):
-            people[i] = len(frame)
-            for j, (kp, score) in enumerate(frame):
-                keypoints[i, j] = kp
-                scores[i, j] = score
+        with np.errstate(over="ignore"):
+            for i, frame in enumerate(frames):
+                people[i] = len(frame)
+                for j, (kp, score) in enumerate(frame):
+                    keypoints[i, j] = kp
+                    scores[i, j] = score
         return cls(keypoints, scores, people, image_size=image_size, fps=fps, source=os.fspath(source))
 
     @property
@@ -289,16 +400,32 @@ class KeypointSequence:
 def _load_json(path: Path) -> Any:
     """Parse a JSON file, turning every way it can fail into a BundleBodyError naming the file."""
     where = str(path)
+    info = check_regular_file(path, "JSON file")
+    if info.st_size > MAX_JSON_BYTES:
+        raise BundleBodyError(
+            f"the JSON file is {info.st_size:,} bytes, more than the {MAX_JSON_BYTES:,}-byte limit "
+            "(for longer clips use bundlebody's .npz keypoint format)",
+            where=where,
+        )
     try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise BundleBodyError("file not found", where=where) from None
-    except IsADirectoryError:
-        raise BundleBodyError("is a folder, expected a JSON file", where=where) from None
+        with open(path, "rb") as f:
+            raw = f.read(MAX_JSON_BYTES + 1)  # the size may have changed since stat
     except OSError as e:
         raise BundleBodyError(f"cannot read the file: {e.strerror or e}", where=where) from None
+    if len(raw) > MAX_JSON_BYTES:
+        raise BundleBodyError(f"the JSON file is more than the {MAX_JSON_BYTES:,}-byte limit", where=where)
+
+    def number(text: str, convert):
+        if len(text) > _MAX_NUMBER_CHARS:
+            raise BundleBodyError(
+                f"not usable JSON: a number of {len(text)} characters ({text[:12]}...); at most "
+                f"{_MAX_NUMBER_CHARS} are read",
+                where=where,
+            )
+        return convert(text)
+
     try:
-        return json.loads(raw)
+        return json.loads(raw, parse_int=lambda t: number(t, int), parse_float=lambda t: number(t, float))
     except json.JSONDecodeError as e:
         raise BundleBodyError(f"not valid JSON: {e.msg} at line {e.lineno}, column {e.colno}", where=where) from None
     except UnicodeDecodeError:
@@ -367,6 +494,8 @@ def _coco_from_data(data: Any, path: Path, frames: int | None) -> KeypointSequen
         )
     if frames is not None and (not isinstance(frames, (int, np.integer)) or isinstance(frames, bool) or frames < 0):
         raise BundleBodyError(f"frames must be a non-negative integer, got {frames!r}", where=where)
+    if frames is not None and frames > MAX_FRAMES:
+        raise BundleBodyError(f"frames {frames:,} is more than the {MAX_FRAMES:,}-frame limit", where=where)
 
     per_frame: dict[int, list[tuple[np.ndarray, float]]] = {}
     for i, entry in enumerate(data):
@@ -382,6 +511,12 @@ def _coco_from_data(data: Any, path: Path, frames: int | None) -> KeypointSequen
         if frames is not None and image_id >= frames:
             raise BundleBodyError(
                 f"entry {i}: 'image_id' {image_id} is beyond the last frame ({frames} frames given)", where=where
+            )
+        if image_id >= MAX_FRAMES:
+            raise BundleBodyError(
+                f"entry {i}: 'image_id' {image_id} is beyond the {MAX_FRAMES:,}-frame limit (image_id is the "
+                "frame index, counted from 0)",
+                where=where,
             )
         category = entry.get("category_id", 1)
         if category != 1 or isinstance(category, bool):
@@ -429,7 +564,17 @@ def read_openpose_folder(path: str | os.PathLike[str]) -> KeypointSequence:
             "not a folder (expected a folder of OpenPose *_keypoints.json files)" if folder.exists() else "folder not found",
             where=str(folder),
         )
-    files = [f for f in folder.iterdir() if f.name.endswith("_keypoints.json") and f.is_file()]
+    files = []
+    try:
+        for f in folder.iterdir():  # counted as listed: a folder of millions of files stops at the limit
+            if f.name.endswith("_keypoints.json"):
+                files.append(f)  # folders, FIFOs and devices with this name are refused when read
+                if len(files) > MAX_FRAMES:
+                    raise BundleBodyError(
+                        f"more than {MAX_FRAMES:,} *_keypoints.json files (the frame limit)", where=str(folder)
+                    )
+    except OSError as e:
+        raise BundleBodyError(f"cannot list the folder: {e.strerror or e}", where=str(folder)) from None
     if not files:
         raise BundleBodyError("no OpenPose *_keypoints.json files in this folder", where=str(folder))
     numbered: list[tuple[int, Path]] = []
@@ -518,26 +663,42 @@ def write_keypoints_npz(path: str | os.PathLike[str], seq: KeypointSequence) -> 
 
 
 _NPZ_KEYS = ("keypoints", "scores", "people", "image_size", "fps", "format_version", "keypoint_names")
+_NPZ_MEMBER_BYTES = MAX_PERSON_SLOTS * NUM_KEYPOINTS * 3 * 8 + 4096  # float64 keypoints at the slot limit
+_NPZ_ELEMENTS = {"scores": MAX_PERSON_SLOTS, "people": MAX_FRAMES, "image_size": 2, "fps": 1, "format_version": 1,
+                 "keypoint_names": 64}  # fmt: skip
+
+
+def _check_npz_header(key: str, shape: tuple, dtype: np.dtype, where: str) -> None:
+    """Refuse a keypoint npz member by its header alone: wrong kind of values, or more of them than allowed."""
+    text = key == "keypoint_names"
+    if (dtype.kind != "U") if text else (dtype.kind not in "fiu"):
+        want = "text" if text else "real numbers"
+        raise BundleBodyError(
+            f"'{key}' must hold {want}, got dtype {dtype} ({_KIND_NAMES.get(dtype.kind, 'numbers')})", where=where
+        )
+    if key == "keypoints":
+        if len(shape) != 4 or shape[2:] != (NUM_KEYPOINTS, 3):
+            raise BundleBodyError(f"'keypoints' must have shape (T, P, {NUM_KEYPOINTS}, 3), got {shape}", where=where)
+        if shape[0] > MAX_FRAMES:
+            raise BundleBodyError(f"'keypoints' has {shape[0]:,} frames, more than the {MAX_FRAMES:,}-frame limit", where=where)
+        if shape[0] * shape[1] > MAX_PERSON_SLOTS:
+            raise BundleBodyError(
+                f"'keypoints' has {shape[0]:,} frames x {shape[1]:,} people, more than the {MAX_PERSON_SLOTS:,} "
+                "person slots bundlebody holds in memory",
+                where=where,
+            )
+    elif math.prod(shape) > _NPZ_ELEMENTS[key]:
+        raise BundleBodyError(f"'{key}' has shape {shape}, far more values than it can hold", where=where)
 
 
 def read_keypoints_npz(path: str | os.PathLike[str]) -> KeypointSequence:
     """Read a file written by :func:`write_keypoints_npz` (checks the version and keypoint names)."""
     path = Path(path)
     where = str(path)
-    if not path.is_file():
-        raise BundleBodyError("file not found" if not path.exists() else "not a file", where=where)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in _NPZ_KEYS if k not in z.files]
-            if missing:
-                raise BundleBodyError(
-                    f"not a bundlebody keypoint file: missing {', '.join(missing)}", where=where
-                )
-            arrays = {k: z[k] for k in _NPZ_KEYS}
-    except BundleBodyError:
-        raise
-    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as e:
-        raise BundleBodyError(f"not a readable .npz file: {e}", where=where) from None
+    arrays = read_npz(
+        path, _NPZ_KEYS, max_member_bytes=_NPZ_MEMBER_BYTES, what="bundlebody keypoint file",
+        check=lambda key, shape, dtype: _check_npz_header(key, shape, dtype, where),
+    )  # fmt: skip
 
     version = arrays["format_version"]
     if version.shape != () or version.dtype.kind not in "iuf":
