@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -11,6 +14,13 @@ from typing import Any
 from bundlebody.errors import BundleBodyError
 
 TERM_LETTERS = {"R": "reprojection", "P": "prior", "T": "temporal"}
+MAX_SETTINGS_BYTES = 1_000_000
+"""Largest settings (TOML) file read; real ones are a few hundred bytes."""
+_POSITIVE_WEIGHTS = {"huber_2d", "huber_3d", "huber_camera", "huber_shape", "hinge_huber_px", "reference_image_size"}
+
+
+def _real(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -73,12 +83,17 @@ class EnergyWeights:
             value = getattr(self, f.name)
             if f.name == "reprojection":
                 if value not in ("huber", "hinge"):
-                    raise BundleBodyError(f"reprojection must be 'huber' or 'hinge', got {value!r}", where="reprojection")
+                    raise BundleBodyError(f"must be 'huber' or 'hinge', got {value!r}", where="reprojection")
             elif f.name.startswith("use_") or f.name == "penalise_camera_scale":
                 if not isinstance(value, bool):
                     raise BundleBodyError(f"must be true or false, got {value!r}", where=f.name)
-            elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0):
-                raise BundleBodyError(f"must be a non-negative number, got {value!r}", where=f.name)
+            elif value is None and f.name in ("tau_R", "tau_I", "camera_translation_cap"):
+                continue  # None: that robust part is off
+            elif f.name in _POSITIVE_WEIGHTS:
+                if not _real(value) or not math.isfinite(value) or value <= 0:
+                    raise BundleBodyError(f"must be a finite positive number, got {value!r}", where=f.name)
+            elif not _real(value) or not math.isfinite(value) or value < 0:
+                raise BundleBodyError(f"must be a finite non-negative number, got {value!r}", where=f.name)
 
     def with_terms(self, letters: str) -> "EnergyWeights":
         """The same weights with only the named terms on: any of ``R``, ``P``, ``T`` (comma-separated or not)."""
@@ -145,6 +160,16 @@ class SolverConfig:
     exact_switch: float = 1e-3
     threads: int = 1
 
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("max_iterations", "threads"):
+                most = 1024 if f.name == "threads" else 10**9
+                if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= most:
+                    raise BundleBodyError(f"must be an integer from 1 to {most:,}, got {value!r}", where=f.name)
+            elif not _real(value) or not math.isfinite(value) or value < 0:
+                raise BundleBodyError(f"must be a finite non-negative number, got {value!r}", where=f.name)
+
 
 def preset(name: str) -> EnergyWeights:
     """A named preset (``h36m`` or ``kinetics``)."""
@@ -154,7 +179,9 @@ def preset(name: str) -> EnergyWeights:
         raise BundleBodyError(f"unknown preset {name!r} (have {', '.join(PRESETS)})", where="--preset") from None
 
 
-def _overrides(cls: type, table: dict[str, Any], where: str) -> dict[str, Any]:
+def _overrides(cls: type, table: Any, where: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise BundleBodyError(f"must be a table of settings (a [section] of name = value lines), got {table!r}", where=where)
     known = {f.name: f for f in fields(cls)}
     out = {}
     for key, value in table.items():
@@ -165,20 +192,61 @@ def _overrides(cls: type, table: dict[str, Any], where: str) -> dict[str, Any]:
 
 
 def load_settings(path: Path, weights: EnergyWeights, solver: SolverConfig) -> tuple[EnergyWeights, SolverConfig]:
-    """Apply a TOML file's ``[energy]`` and ``[solver]`` tables (and an optional top-level ``preset``)."""
+    """Apply a TOML file's ``[energy]`` and ``[solver]`` tables (and an optional top-level ``preset``).
+
+    Every problem -- no such file, a folder, a FIFO, a binary or oversized file, bad TOML, an unknown or
+    mistyped setting, NaN -- raises a BundleBodyError naming the file, the table and the field.
+    """
+    where = str(path)
     try:
-        data = tomllib.loads(Path(path).read_text())
+        info = os.stat(path)
     except FileNotFoundError:
-        raise BundleBodyError("settings file not found", where=str(path)) from None
+        raise BundleBodyError("settings file not found", where=where) from None
+    except OSError as error:
+        raise BundleBodyError(f"cannot read the settings file: {error.strerror or error}", where=where) from None
+    if stat.S_ISDIR(info.st_mode):
+        raise BundleBodyError("is a folder, expected a TOML settings file", where=where)
+    if not stat.S_ISREG(info.st_mode):
+        raise BundleBodyError("is not a regular file (a FIFO or a device?), expected a TOML settings file", where=where)
+    if info.st_size > MAX_SETTINGS_BYTES:
+        raise BundleBodyError(f"the settings file is {info.st_size:,} bytes; at most {MAX_SETTINGS_BYTES:,} are read", where=where)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_SETTINGS_BYTES + 1)
+    except OSError as error:
+        raise BundleBodyError(f"cannot read the settings file: {error.strerror or error}", where=where) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise BundleBodyError("not a TOML text file (it is not UTF-8 text; a binary file?)", where=where) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
-        raise BundleBodyError(f"not valid TOML: {error}", where=str(path)) from None
+        raise BundleBodyError(f"not valid TOML: {error}", where=where) from None
+    except RecursionError:
+        raise BundleBodyError("not valid TOML: nested too deeply", where=where) from None
     unknown = set(data) - {"preset", "energy", "solver"}
     if unknown:
-        raise BundleBodyError(f"unknown tables {sorted(unknown)} (use [energy], [solver], preset)", where=str(path))
+        raise BundleBodyError(f"unknown tables {sorted(unknown)} (use [energy], [solver], preset)", where=where)
     if "preset" in data:
-        weights = preset(str(data["preset"]))
-    weights = replace(weights, **_overrides(EnergyWeights, data.get("energy", {}), f"{path} [energy]"))
-    solver = replace(solver, **_overrides(SolverConfig, data.get("solver", {}), f"{path} [solver]"))
+        if not isinstance(data["preset"], str):
+            raise BundleBodyError(f"must be a preset name ({', '.join(PRESETS)}), got {data['preset']!r}", where=f"{where} preset")
+        try:
+            weights = preset(data["preset"])
+        except BundleBodyError as error:
+            raise BundleBodyError(str(error).removeprefix("--preset: "), where=f"{where} preset") from None
+    for table, cls in (("energy", EnergyWeights), ("solver", SolverConfig)):
+        if table not in data:
+            continue
+        here = f"{where} [{table}]"
+        changes = _overrides(cls, data[table], here)
+        try:
+            if cls is EnergyWeights:
+                weights = replace(weights, **changes)
+            else:
+                solver = replace(solver, **changes)
+        except BundleBodyError as error:  # names the field; add the file and the table
+            raise BundleBodyError(str(error), where=here) from None
     return weights, solver
 
 
