@@ -32,7 +32,10 @@ import numpy as np
 
 from bundlebody.errors import BundleBodyError
 
-__all__ = ["VideoInfo", "count_frames", "iter_frames", "probe", "read_frame"]
+__all__ = ["MIN_VIDEO_SIDE", "VideoInfo", "count_frames", "iter_frames", "probe", "read_frame"]
+
+MIN_VIDEO_SIDE = 16
+"""Smallest frame width or height, px, that :func:`probe` accepts (nobody can be seen in less)."""
 
 
 @dataclass(frozen=True)
@@ -80,12 +83,11 @@ def _av():
 def _open(path: str | os.PathLike[str]):
     """Open a container and its first video stream; every failure becomes a BundleBodyError naming the file."""
     av = _av()
+    from bundlebody.io.npz import check_regular_file
+
     path = Path(path)
     where = str(path)
-    if not path.exists():
-        raise BundleBodyError("video file not found", where=where)
-    if path.is_dir():
-        raise BundleBodyError("is a folder, expected a video file", where=where)
+    check_regular_file(path, "video file")  # before FFmpeg opens it: a FIFO would block, /dev/zero never end
     try:
         container = av.open(str(path), mode="r")
     except av.error.FFmpegError as e:
@@ -128,22 +130,38 @@ def _duration(stream, container) -> float | None:
 
 def probe(path: str | os.PathLike[str], *, autorotate: bool = True) -> VideoInfo:
     """Size, frame rate, codec and header frame count of the first video stream (decodes one frame only
-    to learn its display rotation)."""
+    to learn its display rotation).
+
+    Checks what can be checked before any work is done on the video, so a command fails before it writes
+    anything: the file is a regular file FFmpeg reads as a video, its first frame decodes, and the frames
+    are at least ``MIN_VIDEO_SIDE`` px a side. Corruption further into the file is found when the frames
+    are read (:func:`iter_frames`).
+    """
+    av = _av()
     container, stream = _open(path)
+    where = str(path)
     try:
         width, height = int(stream.codec_context.width), int(stream.codec_context.height)
         rotation = 0
         try:
-            first = next(container.decode(stream), None)
-        except Exception:  # noqa: BLE001
-            first = None  # errors show up, with the file named, when frames are read
-        if first is not None:
-            rotation = _rotation(first)
-            width, height = first.width, first.height
+            first = next(_decoded(path, container, stream), None)
+        except BundleBodyError:
+            raise
+        except (av.error.FFmpegError, ValueError, OSError) as e:
+            raise BundleBodyError(f"cannot decode the first frame: {_reason(e)} (the file is corrupt or truncated)", where=where) from None
+        if first is None:  # pragma: no cover - _decoded raises for a stream without frames
+            raise BundleBodyError("the video stream has no decodable frames", where=where)
+        rotation = _rotation(first)
+        width, height = first.width, first.height
         if autorotate and rotation % 180:
             width, height = height, width
         if width <= 0 or height <= 0:
-            raise BundleBodyError(f"the video stream has no frame size ({width} x {height})", where=str(path))
+            raise BundleBodyError(f"the video stream has no frame size ({width} x {height})", where=where)
+        if width < MIN_VIDEO_SIDE or height < MIN_VIDEO_SIDE:
+            raise BundleBodyError(
+                f"the frames are {width} x {height} px; at least {MIN_VIDEO_SIDE} x {MIN_VIDEO_SIDE} are needed to see a person",
+                where=where,
+            )
         frames = int(stream.frames) if stream.frames and stream.frames > 0 else None
         return VideoInfo(
             path=Path(path),
