@@ -405,19 +405,47 @@ def _coco_regressor(m):
     return anny.KeypointsRegressor.coco(m)
 
 
+def _init_warp_quietly() -> None:
+    """Initialise warp (Anny's CPU skinning) without its messages: keep the terminal for our own output.
+
+    warp's Python greeting is INFO (``quiet`` on older releases, ``log_level`` on newer ones, 1.20 here), but
+    its native library also prints "Warp CUDA warning: Could not find or load the NVIDIA CUDA driver" with C
+    ``fprintf`` on every machine without a GPU, which no setting turns off. bundlebody never runs warp on a
+    GPU, so file descriptor 2 points at /dev/null for the duration of ``warp.init()`` (a one-off, ~1 s).
+    """
+    try:
+        import warp
+    except ImportError:
+        return
+    warp.config.quiet = True
+    if hasattr(warp, "LOG_WARNING"):
+        warp.config.log_level = warp.LOG_WARNING
+    import sys
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no real stderr (embedded interpreters): nothing to hide
+        warp.init()
+        return
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 2)
+            warp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(devnull)
+    finally:
+        os.close(saved)
+
+
 @functools.lru_cache(maxsize=4)
 def _load_anny(skinning: str | None, dtype: torch.dtype):
     """Build (or load from bundlebody's cache) Anny's default model in ``dtype``."""
     import warnings
 
-    try:  # warp prints a banner on initialisation; keep the terminal for our own output
-        import warp
-
-        warp.config.quiet = True  # older warp releases
-        if hasattr(warp, "LOG_WARNING"):  # newer ones (1.20 here) ignore `quiet`: the greeting is INFO
-            warp.config.log_level = warp.LOG_WARNING
-    except ImportError:
-        pass
+    _init_warp_quietly()
     configure_anny_cache()
     first_build = not anny_cache_ready()
     if first_build:
