@@ -75,7 +75,7 @@ def load_body(quiet: bool = False):
     from bundlebody.body.anny_cache import anny_cache_ready
 
     first = not anny_cache_ready()
-    with _Waiting("building the Anny body model once (about a minute)...", enabled=first and not quiet):
+    with _Waiting("building the Anny body model once (a few minutes)...", enabled=first and not quiet):
         from bundlebody.body.anny import AnnyBody
 
         return AnnyBody()
@@ -118,7 +118,7 @@ def doctor() -> None:
     if anny_cache.anny_cache_ready():
         typer.echo(f"[ok] Anny cache {cache} ({anny_cache.cache_size_bytes() / 1e6:.0f} MB)")
     else:
-        typer.echo(f"[todo] Anny cache not built yet at {cache}: run `bundlebody demo` (first build about a minute)")
+        typer.echo(f"[todo] Anny cache not built yet at {cache}: run `bundlebody demo` (first build a few minutes)")
     try:
         import warp  # noqa: F401
 
@@ -160,8 +160,8 @@ def fit(
     preset: Optional[str] = typer.Option(None, help="Energy weights from the paper's table: h36m (default) | kinetics (the paper's in-the-wild weights; with the shipped lifter they fit worse, see docs/RESULTS.md)."),
     terms: str = typer.Option("R,P,T", help="Energy terms to use: R (reprojection), P (prior), T (temporal)."),
     init: str = typer.Option("lifter", help="lifter (the shipped per-frame network) | rest | file:PATH (npz with shape, pose, camera)."),
-    max_iters: Optional[int] = typer.Option(None, "--max-iters", help="Iteration cap."),
-    config: Optional[Path] = typer.Option(None, help="TOML file with [energy] and [solver] overrides."),
+    max_iters: Optional[int] = typer.Option(None, "--max-iters", help="Iteration cap (a positive integer)."),
+    config: Optional[Path] = typer.Option(None, help="TOML file with \\[energy] and \\[solver] overrides (and preset = ...)."),
     prior: Optional[Path] = typer.Option(None, help="Pose prior npz (default: the shipped CMU prior)."),
     detections: Optional[Path] = typer.Option(None, help="Video input: reuse a detections file from `bundlebody detect` instead of detecting."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Video input: only the first N frames."),
@@ -174,6 +174,8 @@ def fit(
     try:
         from bundlebody.fit_video import is_video
 
+        _check_max_iters(max_iters)
+        _check_out_dir(out)
         if is_video(input):
             backend = _video_backend(backend, detections)
             _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend, focal or "auto")
@@ -183,6 +185,44 @@ def fit(
             _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet, focal or "none")
     except BundleBodyError as error:
         _fail(error)
+    except OSError as error:  # e.g. the output folder became unwritable during the run
+        _fail(BundleBodyError(error.strerror or str(error), where=error.filename or "--out"))
+
+
+def _check_max_iters(max_iters: int | None) -> None:
+    if max_iters is not None and not 1 <= max_iters <= 10**9:
+        raise BundleBodyError(f"must be a positive integer (at most 1,000,000,000), got {max_iters}", where="--max-iters")
+
+
+def _writable_ancestor(path: Path, option: str) -> None:
+    """The nearest existing folder above ``path`` must be a folder we may write into."""
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise BundleBodyError(f"cannot create {path}: {parent} is a file, not a folder", where=option)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise BundleBodyError(f"cannot write into {parent} (permission denied)", where=option)
+
+
+def _check_out_dir(out: Path, option: str = "--out") -> None:
+    """An output folder: an existing folder, or one that can be created; checked before any work is done."""
+    if out.exists():
+        if not out.is_dir():
+            raise BundleBodyError(f"{out} exists and is not a folder (the output is a folder of files)", where=option)
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise BundleBodyError(f"cannot write into {out} (permission denied)", where=option)
+        return
+    _writable_ancestor(out, option)
+
+
+def _check_out_file(out: Path | None, option: str = "--out") -> None:
+    """An output file: not a folder, and in a folder that exists or can be created and is writable."""
+    if out is None:
+        return
+    if out.is_dir():
+        raise BundleBodyError(f"{out} is a folder; give a file name (e.g. {out / 'detections.npz'})", where=option)
+    _writable_ancestor(out, option)  # files are written by a rename in their folder: the folder must be writable
 
 
 def _check_backend(backend: str) -> None:
@@ -429,15 +469,17 @@ def export(
     format: str = typer.Option(..., "--format", help="bvh | gltf | glb | npz | smpl | csv"),
     out: Optional[Path] = typer.Option(None, "--out", help="Output file (default: next to FITS, e.g. fits.bvh)."),
     up: Optional[str] = typer.Option(None, "--up", help="World up axis y | z (default y; csv: camera frame; glTF: always y)."),
-    focal: Optional[float] = typer.Option(None, "--focal", help="Assumed focal length, px, for the root depth (default: the image's longest side, 53 degree FOV)."),
+    focal: Optional[float] = typer.Option(None, "--focal", help="Focal length, px, for the root depth (default: a perspective fit's own; for a weak-perspective fit the image's longest side, 53 degree FOV)."),
     decimate: int = typer.Option(1, "--decimate", help="Keep every N-th frame (no interpolation, no smoothing)."),
     model: Optional[Path] = typer.Option(None, "--model", help="The SMPL/SMPL-H/SMPL-X model file a SMPL-family fit used."),
     quiet: bool = typer.Option(False, "--quiet", help="No output but errors."),
 ) -> None:
     """Export a fit for other tools: BVH, glTF/GLB (skinned animated mesh), npz (project copy; SMPL-style
-    for SMPL-family fits), CSV of 3D keypoints. The root motion comes from the weak-perspective camera and
-    an assumed focal length; nothing is smoothed."""
+    for SMPL-family fits), CSV of 3D keypoints. The root motion comes from the fit's camera: a perspective fit
+    (videos, by default) uses its own focal length (focal_px), a weak-perspective fit an assumed one
+    (--focal); nothing is smoothed."""
     try:
+        _check_out_file(out)
         from bundlebody.export.api import export_fits
 
         result = export_fits(fits, format, out, up, focal, decimate, _body_for_fits(model, quiet))
@@ -461,11 +503,11 @@ def export(
 def view(
     fits: list[Path] = typer.Argument(..., help="One or more fits.npz files; each is a track in its own colour."),
     video: Optional[Path] = typer.Option(
-        None, "--video", help="NOT SUPPORTED YET: bundlebody has no video decoding. Accepted, noted, and ignored (no video is drawn)."
+        None, "--video", help="NOT SUPPORTED YET: the viewer does not draw the video behind the body. Accepted, noted, and ignored."
     ),
     out: Optional[Path] = typer.Option(None, "--out", help="The HTML page (default: next to FITS, e.g. fits.view.html; view.html for several)."),
     serve: bool = typer.Option(False, "--serve", help="Also serve the page on http://127.0.0.1 until Ctrl-C (for a browser on another machine via port forwarding)."),
-    port: int = typer.Option(0, "--port", help="Port for --serve (0: any free port)."),
+    port: int = typer.Option(0, "--port", help="Port for --serve, 1-65535 (0: any free port)."),
     focal: Optional[float] = typer.Option(None, "--focal", help="Assumed focal length, px (default: the image's longest side), as in export."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Show every N-th frame (default: 1, or enough to keep --max-frames)."),
     max_frames: int = typer.Option(3000, "--max-frames", help="Decimate tracks longer than this (when --decimate is not given)."),
@@ -477,6 +519,9 @@ def view(
     the fitted mesh (the GLB export, skinned per frame), the COCO-17 skeleton, the camera frustum and a
     timeline, for one or more fits in different colours."""
     try:
+        if not 0 <= port <= 65535:
+            raise BundleBodyError(f"must be a port number from 1 to 65535 (or 0: any free port), got {port}", where="--port")
+        _check_out_file(out)
         from bundlebody.viz.viewer import serve as serve_page
         from bundlebody.viz.viewer import write_viewer
 
@@ -505,6 +550,7 @@ def report(
     """A self-contained HTML report (plots embedded, no external resources): per-frame energy terms, E_norm,
     inlier frames, reprojection error, keypoint confidence and 2D overlay frames, one section per fit."""
     try:
+        _check_out_file(out)
         from bundlebody.viz.report import write_report
 
         result = write_report(paths, out)
@@ -528,7 +574,7 @@ def detect(
     backend: str = typer.Option(
         "blazepose", "--backend",
         help="blazepose (MediaPipe BlazePose, Apache-2.0, multi-person; the default) | yolo (YOLO11n-pose, opt-in: "
-        "pip install 'bundlebody[yolo]'; its weights are AGPL-3.0).",
+        "pip install 'bundlebody\\[yolo]'; its weights are AGPL-3.0).",
     ),  # fmt: skip
     start: int = typer.Option(0, "--start", help="First frame (0-based)."),
     stop: Optional[int] = typer.Option(None, "--stop", help="Stop before this frame (default: the end)."),
@@ -543,6 +589,8 @@ def detect(
         _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet, imgsz)
     except BundleBodyError as error:
         _fail(error)
+    except OSError as error:  # e.g. the output folder became unwritable during the run
+        _fail(BundleBodyError(error.strerror or str(error), where=error.filename or "--out"))
 
 
 def _detect_tiles(tiles: str):
@@ -567,6 +615,7 @@ def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet
 
     if out.suffix.lower() not in (".npz", ".json"):
         raise BundleBodyError("the detections file must end in .npz or .json", where=str(out))
+    _check_out_file(out)
     _check_backend(backend)
     if backend == "blazepose":
         if imgsz is not None:
@@ -627,7 +676,7 @@ def benchmark_mocap(
     preset: str = typer.Option("h36m", help="Energy weights preset."),
     max_frames: Optional[int] = typer.Option(300, help="Frames per sequence at most (after resampling)."),
     init: str = typer.Option("lifter", help="Per-frame initialiser for every row: lifter | rest."),
-    config: Optional[Path] = typer.Option(None, help="TOML file with [energy] overrides of the preset (as fit --config)."),
+    config: Optional[Path] = typer.Option(None, help="TOML file with \\[energy] overrides of the preset (as fit --config)."),
     focal: str = typer.Option("none", "--focal", help="Fit with: none (weak perspective) | auto (perspective, focal = the 1280 px image side) | PX."),
     quiet: bool = typer.Option(False, "--quiet"),
 ) -> None:
