@@ -75,3 +75,47 @@ def test_retarget_real_walk(anny32, shared_data):
     assert result.median_residual_mm(CORE15_STD17) < 30.0
     # Upright, facing roughly the world's -Y (the camera): the root rotation is a plain yaw.
     assert result.pose[:, 1:].std() < 1.0
+
+
+# ------------------------------------------------------------------------- canonical rotation vectors
+
+
+def test_canonical_rotvec_wraps_keeps_the_rotation_and_breaks_the_tie():
+    import math
+
+    from bundlebody.body.rotations import rotvec_to_rotmat
+    from bundlebody.motion.retarget import canonical_rotvec
+
+    g = torch.Generator().manual_seed(3)
+    axis = torch.nn.functional.normalize(torch.randn(200, 3, generator=g, dtype=torch.float64), dim=-1)
+    angle = 25.0 * torch.rand(200, 1, generator=g, dtype=torch.float64)  # up to ~4 turns
+    v = angle * axis
+    c = canonical_rotvec(v)
+    assert (c.norm(dim=-1) <= math.pi + 1e-12).all()
+    torch.testing.assert_close(rotvec_to_rotmat(c), rotvec_to_rotmat(v), rtol=0, atol=1e-9)
+    assert torch.equal(canonical_rotvec(c), c)  # idempotent
+    small = v[v.norm(dim=-1) < 3.0]
+    assert torch.equal(canonical_rotvec(small), small)  # within a turn and off the tie: untouched
+    # The tie at pi: v and -v are one rotation and get one vector, whichever side (or turn) they come from.
+    u = torch.nn.functional.normalize(torch.tensor([[0.3, -0.8, 0.5], [0.0, 0.0, -1.0]], dtype=torch.float64), dim=-1)
+    expected = -math.pi * u  # both rows' largest-magnitude component (-0.8, -1) is made positive
+    for w in (math.pi * u, -math.pi * u, 3 * math.pi * u, -(math.pi - 1e-12) * u):
+        torch.testing.assert_close(canonical_rotvec(w), expected, rtol=0, atol=1e-9)
+    n = canonical_rotvec(np.array([[0.0, 2 * math.pi + 0.1, 0.0]]))  # numpy in, numpy out
+    assert isinstance(n, np.ndarray) and np.allclose(n, [[0.0, 0.1, 0.0]])
+
+
+def test_retargeted_rotation_vectors_stay_within_one_turn(anny32, shared_data):
+    """Issue 18: on this real clip (CMU 'directing traffic', 4 s at 10 fps) retarget version rt1 carried the
+    clavicle / upper-arm twist to 11.8 rad; every vector must now be canonical, and the joints fit as well."""
+    import math
+
+    path = shared_data / "mocap" / "npz" / "cmu_convseq2seq" / "train_directing_traffic_4.npz"
+    if not path.is_file():
+        pytest.skip("train_directing_traffic_4 not in the shared corpus")
+    motion = read_npz(path).resample(10.0).frames(120, 160)
+    result = retarget(anny32, motion, fps=None)
+    assert result.valid.all()
+    norms = np.linalg.norm(result.pose, axis=-1)
+    assert norms.max() <= math.pi + 1e-6, norms.max()
+    assert result.median_residual_mm() < 9.0  # rt1: 6.7 mm on these frames

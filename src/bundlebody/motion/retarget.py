@@ -17,6 +17,13 @@ shape), solved by ``solve_arrow`` (per-frame blocks + a Schur complement on the 
 The root orientation of every frame starts from a closed-form body frame (hips/shoulders across, pelvis
 to neck up), so any yaw works; the translation starts at the pelvis (the root bone's head is the std17
 pelvis).
+
+**Canonical rotation vectors.** A whole turn about a bone's axis moves no joint, so LM is free to carry an
+unobservable twist (clavicle against upper arm, a spine bone against its neighbour) many turns out: before
+retarget version ``rt2`` the corpus had upper-arm vectors up to 18-21 rad, and the pose prior fitted on them
+was damaged (issue 18). Every accepted step is now taken back to the same rotations' canonical vectors
+(:func:`canonical_rotvec`: norm <= pi, the antipodal tie at pi broken by one fixed rule), so the small pose
+regulariser measures the rotation's real angle, and every returned ``pose`` is canonical.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ import torch
 from bundlebody.body.anny import ANNY_TO_CAMERA
 from bundlebody.body.model import LIMB12_STD17, STD17_NAMES
 from bundlebody.body.rig import rig_jacobians, rig_keypoints, subtree_matrix
-from bundlebody.body.rotations import rotmat_to_rotvec
+from bundlebody.body.rotations import rotmat_to_rotvec, wrap_rotvec
 from bundlebody.errors import BundleBodyError
 from bundlebody.motion.types import Motion
 from bundlebody.solve.blocks import ArrowSystem, damped, solve_arrow
@@ -68,7 +75,8 @@ class Retargeted:
     """One motion retargeted onto a body model (camera frame at zero root rotation, see module docstring).
 
     Attributes:
-        pose: ``(F, B, 3)`` axis-angle of the model's optimised bones (root rotation in camera axes).
+        pose: ``(F, B, 3)`` axis-angle of the model's optimised bones (root rotation in camera axes), every
+            vector canonical (``canonical_rotvec``: norm <= pi).
         shape: ``(S,)`` unconstrained shape, one for the sequence.
         translation: ``(F, 3)`` camera-frame root head, metres.
         joint_offsets: ``(OFFSET_DIM,)`` the fitted joint-definition offsets (metres, model axes).
@@ -142,6 +150,32 @@ class Retargeted:
                 )
         except Exception as error:
             raise BundleBodyError(f"not a readable retargeted npz ({error})", where=str(path)) from None
+
+
+ANTIPODAL_TOLERANCE = 1e-9
+"""rad: a rotation vector whose angle is within this of pi is treated as the tie at pi (``canonical_rotvec``)."""
+
+
+def canonical_rotvec(rotvec: torch.Tensor | np.ndarray) -> torch.Tensor | np.ndarray:
+    """``(..., 3)`` rotation vectors -> the canonical vector of each one's rotation (same type and dtype).
+
+    Canonical: the angle (norm) is at most pi, the vector moved by whole turns along its own axis
+    (:func:`bundlebody.body.rotations.wrap_rotvec`); at the tie, an angle within ``ANTIPODAL_TOLERANCE``
+    of pi, where ``v`` and ``-v`` are the same rotation, the vector is set to exactly pi along whichever of
+    ``+-axis`` has its largest-magnitude component positive (the first such component on equal magnitudes).
+    Applying it twice changes nothing; the rotation is unchanged (at the tie, by at most the tolerance).
+    """
+    as_numpy = isinstance(rotvec, np.ndarray)
+    v = torch.from_numpy(np.asarray(rotvec)) if as_numpy else rotvec
+    out = wrap_rotvec(v)
+    angle = out.norm(dim=-1, keepdim=True)
+    tie = (angle - math.pi).abs() <= ANTIPODAL_TOLERANCE
+    if bool(tie.any()):
+        axis = out / angle.clamp_min(1e-300)
+        lead = axis.abs().argmax(dim=-1, keepdim=True)  # the first index of the largest magnitude
+        sign = torch.where(torch.gather(axis, -1, lead) < 0, -1.0, 1.0).to(out.dtype)
+        out = torch.where(tie, math.pi * sign * axis, out)
+    return out.numpy() if as_numpy else out
 
 
 def _frame_from_points(points: np.ndarray) -> np.ndarray:
@@ -335,7 +369,7 @@ def retarget_targets(
     rig0 = rig_at(shared, False)
     rest = rig_keypoints(rig0, torch.zeros(1, B, 3, dtype=dtype))[0].numpy()
     pose = torch.zeros(F, B, 3, dtype=dtype)
-    pose[:, 0] = torch.from_numpy(_initial_root(rest, np.where(valid[:, None, None], X_np, np.nan)))
+    pose[:, 0] = canonical_rotvec(torch.from_numpy(_initial_root(rest, np.where(valid[:, None, None], X_np, np.nan))))
     pelvis = np.where(finite[:, 0:1], X_np[:, 0], np.nan)
     if np.isfinite(pelvis).any():
         idx = np.flatnonzero(np.isfinite(pelvis).all(-1))
@@ -391,7 +425,9 @@ def retarget_targets(
             except torch.linalg.LinAlgError:
                 damping *= 10.0
                 continue
-            new_pose = pose + dz[:, : 3 * B].reshape(F, B, 3)
+            # The step's rotations in canonical vectors (a whole turn moves no joint; only the pose
+            # regulariser, which then measures the real angle, can tell, and it can only drop).
+            new_pose = canonical_rotvec(pose + dz[:, : 3 * B].reshape(F, B, 3))
             new_trans = trans + dz[:, 3 * B :]
             new_shared = shared + db if solve_shared else shared
             new_cost = cost_of(new_pose, new_trans, new_shared)
@@ -406,6 +442,7 @@ def retarget_targets(
             break
     log.debug("retarget %s: %d iterations, cost %.6g", name, it + 1, cost)
 
+    pose = canonical_rotvec(pose)  # already canonical after every accepted step; kept as the contract
     kp = rig_keypoints(rig_at(shared, False), pose, trans).numpy()
     residual = np.linalg.norm(kp - X_np, axis=-1) * 1000.0
     valid = valid & np.isfinite(residual[:, core]).all(-1) & np.isfinite(pose.numpy()).all((1, 2))
