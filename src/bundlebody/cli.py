@@ -661,6 +661,10 @@ from bundlebody.cli_model import model_app  # noqa: E402  (bundlebody model impo
 
 app.add_typer(model_app, name="model")
 
+from bundlebody.cli_dataset import dataset_app  # noqa: E402  (bundlebody dataset build | stats | show)
+
+app.add_typer(dataset_app, name="dataset")
+
 benchmark_app = typer.Typer(help="Accuracy benchmarks on free real motion (the paper's Table 1 ablation).", no_args_is_help=True)
 app.add_typer(benchmark_app, name="benchmark")
 
