@@ -23,6 +23,14 @@ def _real(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def _finite(value: Any) -> bool:
+    """A real number within float range (TOML integers may have any number of digits)."""
+    try:
+        return _real(value) and math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 @dataclass(frozen=True)
 class EnergyWeights:
     """Weights and robust-function settings of the whole-video energy (paper eq. 1-8, appendix table).
@@ -90,9 +98,9 @@ class EnergyWeights:
             elif value is None and f.name in ("tau_R", "tau_I", "camera_translation_cap"):
                 continue  # None: that robust part is off
             elif f.name in _POSITIVE_WEIGHTS:
-                if not _real(value) or not math.isfinite(value) or value <= 0:
+                if not _finite(value) or value <= 0:
                     raise BundleBodyError(f"must be a finite positive number, got {value!r}", where=f.name)
-            elif not _real(value) or not math.isfinite(value) or value < 0:
+            elif not _finite(value) or value < 0:
                 raise BundleBodyError(f"must be a finite non-negative number, got {value!r}", where=f.name)
 
     def with_terms(self, letters: str) -> "EnergyWeights":
@@ -167,7 +175,7 @@ class SolverConfig:
                 most = 1024 if f.name == "threads" else 10**9
                 if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= most:
                     raise BundleBodyError(f"must be an integer from 1 to {most:,}, got {value!r}", where=f.name)
-            elif not _real(value) or not math.isfinite(value) or value < 0:
+            elif not _finite(value) or value < 0:
                 raise BundleBodyError(f"must be a finite non-negative number, got {value!r}", where=f.name)
 
 
@@ -225,6 +233,8 @@ def load_settings(path: Path, weights: EnergyWeights, solver: SolverConfig) -> t
         raise BundleBodyError(f"not valid TOML: {error}", where=where) from None
     except RecursionError:
         raise BundleBodyError("not valid TOML: nested too deeply", where=where) from None
+    except ValueError as error:  # tomllib lets int()'s "Exceeds the limit (4300 digits)" through
+        raise BundleBodyError(f"not usable TOML: {error}".split(";")[0], where=where) from None
     unknown = set(data) - {"preset", "energy", "solver"}
     if unknown:
         raise BundleBodyError(f"unknown tables {sorted(unknown)} (use [energy], [solver], preset)", where=where)
