@@ -115,8 +115,14 @@ def _base_row(clip: Clip, settings: BuildSettings) -> dict:
         "first_frame": None, "last_frame": None, "tracked_frames": 0, "inlier_frames": 0, "E_norm": float("nan"),
         "selected": False, "reason": "", "message": "", "max_people": 0, "fps": float("nan"),
         "image_width": float("nan"), "image_height": float("nan"), "settings_hash": settings.hash,
-        "bundlebody_version": __version__, "decode_detect_s": 0.0, "track_s": 0.0, "fit_s": 0.0, "total_s": 0.0,
+        "bundlebody_version": __version__, "decode_detect_s": 0.0, "track_s": 0.0, "fit_s": 0.0, "total_s": 0.0, "worker_peak_rss_mb": _peak_rss_mb(),
     }  # fmt: skip
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def failure(clip: Clip, settings: BuildSettings, message: str, seconds: float = 0.0) -> ClipResult:
@@ -154,8 +160,6 @@ def run_clip(clip: Clip, settings: BuildSettings) -> ClipResult:
 
 
 def _run_clip(clip: Clip, settings: BuildSettings, began: float) -> ClipResult:
-    import torch
-
     from bundlebody.camera import resolve_focal
     from bundlebody.fit_video import fit_people
     from bundlebody.io.fits import fit_files
@@ -194,10 +198,8 @@ def _run_clip(clip: Clip, settings: BuildSettings, began: float) -> ClipResult:
 
         initialise = functools.partial(lifter_initialisation, path=settings.lifter)
     timings: dict[str, float] = {}
-    with torch.inference_mode(False):
-        people = fit_people(sequence, image_size, body, settings.weights, settings.solver, prior, settings.preset,
-                            min_track_length=settings.min_track_length, initialise=initialise, focal_px=focal_px,
-                            timings=timings)  # fmt: skip
+    people = fit_people(sequence, image_size, body, settings.weights, settings.solver, prior, settings.preset,
+                        min_track_length=settings.min_track_length, initialise=initialise, focal_px=focal_px, timings=timings)
     if not people:
         row.update(reason="no people", track_s=timings.get("track_s", 0.0), total_s=time.perf_counter() - began)
         return ClipResult(key=key, clip_rows=[row])
@@ -224,7 +226,7 @@ def _run_clip(clip: Clip, settings: BuildSettings, began: float) -> ClipResult:
     overlay = _overlay(clip, people, fps) if settings.overlay and clip.input.kind == "video" else None
     total = time.perf_counter() - began
     for track_row in rows:
-        track_row["total_s"] = total
+        track_row.update(total_s=total, worker_peak_rss_mb=_peak_rss_mb())
     return ClipResult(key=key, clip_rows=rows, frames=frames, fits=fits, overlay=overlay, metadata=metadata)
 
 

@@ -27,6 +27,7 @@ image_width, image_height float64 px
 settings_hash       string   what the fit depended on (see ``engine.BuildSettings``)
 bundlebody_version  string
 decode_detect_s, track_s, fit_s, total_s float64 seconds per stage (the clip's, on its worker)
+worker_peak_rss_mb  float64  the worker process's peak resident memory after the clip, MB
 =================== ======== =========================================================================
 
 ``DATASET/frames/part-NNNNN.parquet`` (at most ``SHARD_ROWS`` rows each): one row per (clip, track, frame) of
@@ -74,8 +75,9 @@ CLIP_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
     ("max_people", pa.int32()), ("fps", pa.float64()), ("image_width", pa.float64()), ("image_height", pa.float64()),
     ("settings_hash", pa.string()), ("bundlebody_version", pa.string()),
     ("decode_detect_s", pa.float64()), ("track_s", pa.float64()), ("fit_s", pa.float64()), ("total_s", pa.float64()),
+    ("worker_peak_rss_mb", pa.float64()),
 )  # fmt: skip
-TIMING_COLUMNS = ("decode_detect_s", "track_s", "fit_s", "total_s")
+TIMING_COLUMNS = ("decode_detect_s", "track_s", "fit_s", "total_s", "worker_peak_rss_mb")
 """Columns that differ between two runs of the same build (everything else is reproducible)."""
 
 
