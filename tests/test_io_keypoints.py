@@ -172,7 +172,7 @@ def test_npz_checks_version_and_names(tmp_path):
     with pytest.raises(BundleBodyError, match=r"names\.npz.*keypoint_names"):
         read_keypoints_npz(tmp_path / "names.npz")
     atomic_save_npz(tmp_path / "other.npz", a=np.zeros(3))
-    with pytest.raises(BundleBodyError, match=r"other\.npz.*missing keypoints"):
+    with pytest.raises(BundleBodyError, match=r"other\.npz.*missing 'keypoints'"):
         read_keypoints(tmp_path / "other.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(BundleBodyError, match=r"junk\.npz"):

@@ -26,8 +26,9 @@ error naming the file and the field):
 * at most ``MAX_FRAMES`` = 200,000 frames (a COCO ``image_id`` is a frame index, so it must be below
   that; about 1.9 hours at 30 fps), and at most ``MAX_PERSON_SLOTS`` = 1,000,000 person slots ``T x P``
   (``P`` is the most people in any frame: e.g. 200,000 frames of 5 people, or 10,000 frames of 100);
-* a JSON file (COCO results, bundlebody JSON, each OpenPose frame) of at most ``MAX_JSON_BYTES`` = 100 MB,
-  with numbers of at most 100 characters; longer clips belong in bundlebody's ``.npz``;
+* a JSON file (COCO results, bundlebody JSON) of at most ``MAX_JSON_BYTES`` = 64 MB (about 130,000
+  frames of one person), an OpenPose frame file of at most 8 MB, numbers of at most 100 characters;
+  longer clips belong in bundlebody's ``.npz`` (what ``bundlebody detect`` writes);
 * an image size of at most ``MAX_IMAGE_SIDE`` = 100,000 px a side;
 * inputs must be regular files (a FIFO, a device such as ``/dev/zero``, or a folder where a file is
   expected is refused before it is opened); an ``.npz`` is read by :func:`bundlebody.io.npz.read_npz`
@@ -135,8 +136,11 @@ MAX_FRAMES = 200_000
 """Most frames a keypoint file may hold (a COCO ``image_id`` must be below it)."""
 MAX_PERSON_SLOTS = 1_000_000
 """Most person slots ``T x P`` of a sequence (its keypoints: 204 MB of float32)."""
-MAX_JSON_BYTES = 100_000_000
-"""Largest JSON keypoint file read (parsed JSON takes up to ~10x its size in memory)."""
+MAX_JSON_BYTES = 64_000_000
+"""Largest JSON keypoint file read: parsed JSON takes up to ~14x its size in memory (measured: 99 MB of
+COCO results peaked at 1.6 GB resident), so this keeps a read under 1.5 GB."""
+MAX_OPENPOSE_FRAME_BYTES = 8_000_000
+"""Largest OpenPose per-frame JSON file read (one frame of 100 people with face and hands is ~1 MB)."""
 MAX_IMAGE_SIDE = 100_000
 """Largest image width or height, px."""
 MAX_COORDINATE_PX = 1e6
@@ -397,23 +401,24 @@ class KeypointSequence:
 # Parsing helpers
 
 
-def _load_json(path: Path) -> Any:
+def _load_json(path: Path, limit: int | None = None) -> Any:
     """Parse a JSON file, turning every way it can fail into a BundleBodyError naming the file."""
     where = str(path)
+    limit = MAX_JSON_BYTES if limit is None else limit
     info = check_regular_file(path, "JSON file")
-    if info.st_size > MAX_JSON_BYTES:
+    if info.st_size > limit:
         raise BundleBodyError(
-            f"the JSON file is {info.st_size:,} bytes, more than the {MAX_JSON_BYTES:,}-byte limit "
+            f"the JSON file is {info.st_size:,} bytes, more than the {limit:,}-byte limit "
             "(for longer clips use bundlebody's .npz keypoint format)",
             where=where,
         )
     try:
         with open(path, "rb") as f:
-            raw = f.read(MAX_JSON_BYTES + 1)  # the size may have changed since stat
+            raw = f.read(limit + 1)  # the size may have changed since stat
     except OSError as e:
         raise BundleBodyError(f"cannot read the file: {e.strerror or e}", where=where) from None
-    if len(raw) > MAX_JSON_BYTES:
-        raise BundleBodyError(f"the JSON file is more than the {MAX_JSON_BYTES:,}-byte limit", where=where)
+    if len(raw) > limit:
+        raise BundleBodyError(f"the JSON file is more than the {limit:,}-byte limit", where=where)
 
     def number(text: str, convert):
         if len(text) > _MAX_NUMBER_CHARS:
@@ -456,6 +461,13 @@ def _json_type(v: Any) -> str:
 def _default_score(kp: np.ndarray) -> float:
     """Mean confidence of one person's 17 keypoints (after sanitisation)."""
     return float(sanitize_keypoints(kp)[:, 2].mean())
+
+
+def _compact(kp: np.ndarray) -> np.ndarray:
+    """A person's keypoints as float32 while a file is read (from_frames stores float32 anyway; a value
+    beyond float32's range becomes inf and is made missing, as it would be from float64)."""
+    with np.errstate(over="ignore"):
+        return kp.astype(np.float32)
 
 
 def _score(value: Any, kp: np.ndarray, what: str, where: str) -> float:
@@ -535,7 +547,7 @@ def _coco_from_data(data: Any, path: Path, frames: int | None) -> KeypointSequen
             )
         kp = values.reshape(NUM_KEYPOINTS, 3)
         score = _score(entry.get("score"), kp, f"entry {i}: 'score'", where)
-        per_frame.setdefault(image_id, []).append((kp, score))
+        per_frame.setdefault(image_id, []).append((_compact(kp), score))
 
     t = frames if frames is not None else (max(per_frame) + 1 if per_frame else 0)
     return KeypointSequence.from_frames([per_frame.get(f, []) for f in range(int(t))], source=where)
@@ -597,7 +609,7 @@ def read_openpose_folder(path: str | os.PathLike[str]) -> KeypointSequence:
 
 def _openpose_frame(file: Path) -> list[tuple[np.ndarray, float]]:
     where = str(file)
-    data = _load_json(file)
+    data = _load_json(file, MAX_OPENPOSE_FRAME_BYTES)
     if not isinstance(data, dict) or "people" not in data:
         raise BundleBodyError('expected an OpenPose object with a "people" list', where=where)
     people = data["people"]
@@ -618,7 +630,7 @@ def _openpose_frame(file: Path) -> list[tuple[np.ndarray, float]]:
                 where=where,
             )
         kp = values.reshape(-1, 3)[list(layout[1])]
-        out.append((kp, _default_score(kp)))
+        out.append((_compact(kp), _default_score(kp)))
     return out
 
 
@@ -807,7 +819,7 @@ def _own_json_from_data(data: Any, path: Path) -> KeypointSequence:
                         where=where,
                     )
                 kp[k] = values
-            people.append((kp, _score(person.get("score"), kp, f"{what}: 'score'", where)))
+            people.append((_compact(kp), _score(person.get("score"), kp, f"{what}: 'score'", where)))
         frames.append(people)
     return KeypointSequence.from_frames(frames, image_size=image_size, fps=fps, source=where)
 
