@@ -699,6 +699,8 @@ def _check_npz_header(key: str, shape: tuple, dtype: np.dtype, where: str) -> No
                 "person slots bundlebody holds in memory",
                 where=where,
             )
+    elif text and len(shape) != 1:
+        raise BundleBodyError(f"'keypoint_names' must be a list of strings, got shape {shape}", where=where)
     elif math.prod(shape) > _NPZ_ELEMENTS[key]:
         raise BundleBodyError(f"'{key}' has shape {shape}, far more values than it can hold", where=where)
 
@@ -714,11 +716,11 @@ def read_keypoints_npz(path: str | os.PathLike[str]) -> KeypointSequence:
 
     version = arrays["format_version"]
     if version.shape != () or version.dtype.kind not in "iuf":
-        raise BundleBodyError(f"'format_version' must be one integer, got {version!r}", where=where)
+        raise BundleBodyError(f"'format_version' must be one integer, got shape {version.shape} of {version.dtype}", where=where)
     _check_version(version.item(), "format_version", where)
     names = arrays["keypoint_names"]
     if names.dtype.kind != "U" or names.ndim != 1:
-        raise BundleBodyError(f"'keypoint_names' must be a list of strings, got {names!r}", where=where)
+        raise BundleBodyError(f"'keypoint_names' must be a list of strings, got shape {names.shape} of {names.dtype}", where=where)
     _check_names(names.tolist(), where)
     image_size = arrays["image_size"]
     fps = arrays["fps"]

@@ -22,6 +22,7 @@ import math
 import os
 import stat
 import struct
+import warnings
 import zipfile
 import zlib
 from pathlib import Path
@@ -110,12 +111,9 @@ def _read_header(member, where: str, key: str) -> tuple[tuple, bool, np.dtype]:
     except Exception:  # noqa: BLE001 - numpy's parser of untrusted bytes: any failure means "not an array"
         raise BundleBodyError(f"{key!r} is not a numpy array (.npy) member", where=where) from None
     try:
-        if version == (1, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_1_0(member, max_header_size=10000)
-        elif version == (2, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_2_0(member, max_header_size=10000)
-        else:
-            raise BundleBodyError(f"{key!r}: unsupported .npy version {version}", where=where)
+        with warnings.catch_warnings():  # numpy's literal_eval of a mangled header warns about escapes
+            warnings.simplefilter("ignore")
+            shape, fortran, dtype = _header(member, version, where, key)
     except BundleBodyError:
         raise
     except Exception as error:  # noqa: BLE001 - ValueError, SyntaxError, tokenize errors... from numpy's parser
@@ -127,6 +125,15 @@ def _read_header(member, where: str, key: str) -> tuple[tuple, bool, np.dtype]:
     if dtype.fields is not None or dtype.subdtype is not None or dtype.kind not in "biufcUS" or dtype.itemsize == 0:
         raise BundleBodyError(f"{key!r} has an unsupported dtype {dtype}", where=where)
     return shape, bool(fortran), dtype
+
+
+def _header(member, version, where: str, key: str):
+    """numpy's own parser of a version 1 or 2 header (a Python-literal dict, read with ``literal_eval``)."""
+    if version == (1, 0):
+        return np.lib.format.read_array_header_1_0(member, max_header_size=10000)
+    if version == (2, 0):
+        return np.lib.format.read_array_header_2_0(member, max_header_size=10000)
+    raise BundleBodyError(f"{key!r}: unsupported .npy version {version}", where=where)
 
 
 def read_npz(
