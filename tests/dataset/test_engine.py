@@ -43,7 +43,8 @@ def inputs(tmp_path_factory) -> Path:
 
 
 def _build(inputs: Path, out: Path, *extra: str, env: dict | None = None, wait: bool = True):
-    command = [str(BIN / "bundlebody"), "dataset", "build", str(inputs), str(inputs / "more.txt"), "--out", str(out), "--quiet", *extra]
+    command = [str(BIN / "bundlebody"), "dataset", "build", str(inputs), str(inputs / "more.txt"), "--out", str(out), "--quiet",
+               "--enorm-threshold", "5", *extra]  # the engine is under test here, not the calibrated threshold
     full_env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
     if not wait:
         return subprocess.Popen(command, env=full_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 REASONS = ("selected", "crowded", "short", "E_norm", "failed", "no people")
 """Every value of ``clips.parquet``'s ``reason`` column."""
 
-DEFAULT_ENORM_THRESHOLD = 6.0
+DEFAULT_ENORM_THRESHOLD = 0.58
 """Default E_norm threshold (energy per metre of 3D keypoint motion), calibrated on held-out mocap clips with
 in-the-wild corruptions (docs/RESULTS.md, "E_norm calibration")."""
 
