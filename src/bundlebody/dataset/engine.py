@@ -100,6 +100,9 @@ def _start_ray(workers: int | None, address: str | None):
         if address:
             ray.init(address=address, **options)
         else:
+            # Ray turns token authentication on for a local cluster and says so on stderr (through the
+            # progress bar); asking for it explicitly keeps it on without the notice.
+            os.environ.setdefault("RAY_AUTH_MODE", "token")
             ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
     except (ConnectionError, ValueError, RuntimeError) as error:
         raise BundleBodyError(f"cannot start or reach Ray: {error}", where=f"--address {address}" if address else "ray") from None
