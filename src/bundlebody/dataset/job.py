@@ -262,8 +262,9 @@ def _overlay(clip: Clip, people, fps: float) -> bytes:
 
     with tempfile.TemporaryDirectory() as tmp:
         video, sheet = Path(tmp) / "overlay.mp4", Path(tmp) / "sheet.png"
-        render_overlay(clip.input.path, video, sheet, [p.fit.keypoints_2d.numpy() for p in people],
-                       [p.fit.observed_2d.numpy()[..., 2] for p in people], fps=fps if math.isfinite(fps) else 30.0)  # fmt: skip
+        render_overlay(clip.input.path, video, sheet, [p.fit.keypoints_2d.numpy() for p in people], [p.observed for p in people],
+                       fps=fps if math.isfinite(fps) else 30.0, first_frames=[clip.start + p.first_frame for p in people],
+                       frames=clip.stop)  # fmt: skip
         return video.read_bytes()
 
 

@@ -93,4 +93,33 @@ def show_clip(dataset: Path, video_id: str, out: Path | None = None) -> Path:
     return write_report(fits, page, title=f"{video_id} ({rows[0]['source']})").path
 
 
-__all__ = ["enorm_histogram", "show_clip", "table3"]
+def show_overlay(dataset: Path, video_id: str, out: Path | None = None) -> Path | None:
+    """The clip's overlay video: the one stored with ``--overlay``, else rendered now from the stored fits when
+    the source video is readable (``DATASET/show/<video_id>.mp4``); None for keypoint inputs or an unreadable
+    video."""
+    from bundlebody.io.fits import read_fits
+
+    rows = [r for r in _clips(dataset) if r["video_id"] == video_id]
+    if not rows or rows[0]["kind"] != "video":
+        return None
+    folder = store.results_dir(dataset) / f"{video_id}__{rows[0]['settings_hash']}"
+    if (folder / "overlay.mp4").is_file():
+        return folder / "overlay.mp4"
+    source = Path(rows[0]["source"])
+    fits = [read_fits(p) for p in sorted(folder.glob("tracks/*/fits.npz"))]
+    if not fits or not source.is_file():
+        return None
+    from bundlebody.viz.overlay import render_overlay
+
+    target = out or Path(dataset) / "show" / f"{video_id}.mp4"
+    fps = rows[0]["fps"] if rows[0]["fps"] == rows[0]["fps"] else 30.0
+    try:
+        render_overlay(source, target, target.with_suffix(".png"), [f["keypoints2d"] for f in fits],
+                       [np.asarray(f["observed"], bool) for f in fits], fps=fps, first_frames=[int(f["first_frame"]) for f in fits],
+                       frames=int(rows[0]["clip_stop"]))  # fmt: skip
+    except BundleBodyError:
+        return None
+    return target
+
+
+__all__ = ["enorm_histogram", "show_clip", "show_overlay", "table3"]
