@@ -28,8 +28,16 @@ anywhere (leading and trailing skips are not bounded). ``max_step_px`` (off by d
 paper) additionally removes edges whose RMS keypoint distance exceeds it, which stops a track from
 jumping to another person when its own leaves the picture.
 
-**Several people.** :func:`track_people` finds the best (cheapest) path, removes its detections, and
-repeats while the next path still has at least ``min_length`` detections (or ``max_tracks`` are found).
+**Stray detections.** Leading and trailing skips are free of the ``max_skip`` bound, so a path may pick up
+an isolated detection (another person, a false positive) long before its person appears or after they
+leave, which would stretch the track's span over frames where nobody is there. :func:`prune_strays` cuts
+such ends: while the first (last) *run* of the path -- detections at most ``isolation_gap`` skipped frames
+apart -- has fewer than ``min_run`` detections and is followed (preceded) by a gap of more than
+``isolation_gap`` frames, it is dropped (its detections stay available to other tracks).
+
+**Several people.** :func:`track_people` finds the best (cheapest) path, prunes its strays, removes its
+detections, and repeats while the next path still has at least ``min_length`` detections (or
+``max_tracks`` are found).
 Each path is found by dynamic programming over the frames, ``O(T * (max_skip + 1) * P^2 * 17)``.
 """
 
@@ -50,6 +58,7 @@ __all__ = [
     "fill_skipped",
     "keypoint_distances",
     "nearest_tracked_frames",
+    "prune_strays",
     "shortest_path_track",
     "track_keypoints",
     "track_people",
@@ -202,6 +211,44 @@ def _shortest(graph: _Graph, available: list[np.ndarray], skip2: float) -> Track
     return Track(indices, total)
 
 
+def prune_strays(track: Track, min_run: int = 5, isolation_gap: int = 5, graph: "_Graph | None" = None,
+                 skip_cost_px: float = 100.0) -> Track:  # fmt: skip
+    """``track`` without isolated runs at its ends (module docstring); the cost is the kept path's (when
+    ``graph`` is given; else the original cost)."""
+    frames = track.frames
+    if frames.size == 0:
+        return track
+    gaps = np.diff(frames) - 1  # skipped frames between consecutive detections
+    breaks = np.flatnonzero(gaps > isolation_gap)  # a run ends at frames[b] for each b in breaks
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks + 1, [frames.size]])  # runs are frames[starts[i]:ends[i]]
+    lo, hi = 0, len(starts) - 1
+    while lo < hi and ends[lo] - starts[lo] < min_run:
+        lo += 1
+    while hi > lo and ends[hi] - starts[hi] < min_run:
+        hi -= 1
+    if lo == 0 and hi == len(starts) - 1:
+        return track
+    keep = frames[starts[lo] : ends[hi]]
+    indices = np.full(track.num_frames, -1, np.int64)
+    indices[keep] = track.indices[keep]
+    cost = track.cost if graph is None else _path_cost(graph, indices, float(skip_cost_px) ** 2)
+    return Track(indices, cost)
+
+
+def _path_cost(graph: "_Graph", indices: np.ndarray, skip2: float) -> float:
+    """The cost of a path (module docstring) whose consecutive detections are edges of ``graph``."""
+    frames = np.flatnonzero(indices >= 0)
+    if frames.size == 0:
+        return graph.T * skip2
+    cost = frames[0] * skip2 + (graph.T - 1 - frames[-1]) * skip2
+    for s, t in zip(frames[:-1], frames[1:]):
+        d = graph.dist.get((int(s), int(t)))
+        step = float(d[indices[s], indices[t]]) if d is not None else np.inf
+        cost += step + (t - s - 1) * skip2
+    return float(cost)
+
+
 def _check(skip_cost_px: float, max_skip: int, min_length: int) -> None:
     if not (np.isfinite(skip_cost_px) and skip_cost_px > 0):
         raise BundleBodyError(f"skip_cost_px must be a positive number, got {skip_cost_px!r}", where="tracking")
@@ -236,6 +283,8 @@ def track_people(
     min_length: int = 10,
     max_tracks: int | None = None,
     max_step_px: float | None = None,
+    min_run: int = 5,
+    isolation_gap: int = 5,
 ) -> list[Track]:
     """Every person worth tracking: best track, remove its detections, repeat (module docstring).
 
@@ -247,10 +296,14 @@ def track_people(
         min_length: stop when the next best track has fewer detections than this.
         max_tracks: stop after this many tracks (None: no limit).
         max_step_px: drop steps whose RMS keypoint distance exceeds this (None: no gate, as the paper).
+        min_run, isolation_gap: stray pruning (:func:`prune_strays`; ``min_run`` 1 turns it off).
     Returns:
         The tracks, cheapest (first found) first; they never share a detection.
     """
     _check(skip_cost_px, max_skip, min_length)
+    for name, value in (("min_run", min_run), ("isolation_gap", isolation_gap)):
+        if isinstance(value, bool) or int(value) != value or value < 0:
+            raise BundleBodyError(f"{name} must be a whole number >= 0, got {value!r}", where="tracking")
     kp, people = _as_arrays(detections)
     graph = _Graph(kp, people, max_skip, min_confidence, max_step_px)
     available = [np.ones(int(n), bool) for n in people]
@@ -258,12 +311,15 @@ def track_people(
     while max_tracks is None or len(tracks) < max_tracks:
         if not any(a.any() for a in available):
             break
-        track = _shortest(graph, available, float(skip_cost_px) ** 2)
-        if track.length < min_length:
+        found = _shortest(graph, available, float(skip_cost_px) ** 2)
+        if found.length < min_length:
             break
-        tracks.append(track)
-        for t in track.frames:
-            available[t][track.indices[t]] = False
+        track = prune_strays(found, min_run, isolation_gap, graph, skip_cost_px)
+        used = track if track.length >= min_length else found  # too short once pruned: spend it, no track
+        for t in used.frames:
+            available[t][used.indices[t]] = False
+        if track.length >= min_length:
+            tracks.append(track)
     return tracks
 
 
