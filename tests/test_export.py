@@ -404,8 +404,8 @@ def _rewrite(src: Path, dst: Path, **changes) -> Path:
 
 
 def test_bad_inputs_name_the_file_and_key(anny_fits, tmp_path):
-    other = _rewrite(anny_fits, tmp_path / "v2.npz", format_version=np.array(2))
-    with pytest.raises(BundleBodyError, match=r"v2\.npz.*version 2"):
+    other = _rewrite(anny_fits, tmp_path / "v3.npz", format_version=np.array(3))  # a version from the future
+    with pytest.raises(BundleBodyError, match=r"v3\.npz.*version 3"):
         export_fits(other, "csv", tmp_path / "o.csv")
     for key in ("camera", "image_size", "body_model"):
         missing = _rewrite(anny_fits, tmp_path / f"no_{key}.npz", **{key: None})

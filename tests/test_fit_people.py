@@ -36,8 +36,14 @@ def test_fit_people_returns_one_track_fit_per_person_and_writes_nothing(people, 
         assert f.first_frame + f.fit.frames - 1 <= sequence.num_frames - 1
         # the observed mask is the track's detections placed on the fit's frames
         np.testing.assert_array_equal(f.observed, f.track.indices[f.first_frame : f.first_frame + f.fit.frames] >= 0)
-    by_length = sorted(f.track.length for f in fits)
-    assert by_length == [13, 24]  # A on every frame, B on 8..23 minus the 14..16 gap
+    a, b = sorted(fits, key=lambda f: f.first_frame)
+    assert (a.first_frame, a.fit.frames, a.track.length) == (0, 24, 24)  # A on every frame
+    # B is fitted over its own span, 8..23, not the whole video; its gap 14..16 is marked unobserved
+    assert (b.first_frame, b.fit.frames, b.track.length) == (8, 16, 13)
+    assert np.flatnonzero(~b.observed).tolist() == [6, 7, 8]
+    assert b.row["first_frame"] == 8 and b.row["last_frame"] == 23 and b.row["frames"] == 16
+    for f in fits:  # a valid camera on every frame, gaps included
+        assert (f.fit.params.camera[:, 0] > 0).all() and np.isfinite(f.fit.keypoints_2d.numpy()).all()
 
 
 def test_fit_video_writes_what_fit_people_returns(people, anny32, tmp_path, monkeypatch):
@@ -54,3 +60,31 @@ def test_fit_video_writes_what_fit_people_returns(people, anny32, tmp_path, monk
         assert {k: v for k, v in row.items() if k != "E_norm"} == {k: v for k, v in f.row.items() if k != "E_norm"}
         assert json.loads((out / row["fits"]).with_name("summary.json").read_text())["track"]["id"] == f.id
     assert set(summary["timings"]) >= {"detect_s", "track_s", "fit_s", "render_s"}
+
+    # every file fit wrote is accepted by export, view and report; the report counts tracked frames
+    from bundlebody.cli import app
+
+    runner = CliRunner()
+    for row in summary["tracks"]:
+        fits_path = out / row["fits"]
+        data = np.load(fits_path)
+        assert int(data["first_frame"]) == row["first_frame"] and data["observed"].shape == (row["frames"],)
+        for fmt in ("bvh", "glb", "csv"):
+            result = runner.invoke(app, ["export", str(fits_path), "--format", fmt, "--out", str(tmp_path / f"{row['id']}.{fmt}")])
+            assert result.exit_code == 0, result.output
+        csv_frames = [int(line.split(",")[0]) for line in (tmp_path / f"{row['id']}.csv").read_text().splitlines()[1:]]
+        assert csv_frames == list(range(row["first_frame"], row["last_frame"] + 1))  # video frame numbers
+    pages = [str(out / row["fits"]) for row in summary["tracks"]]
+    result = runner.invoke(app, ["view", *pages, "--no-mesh", "--out", str(tmp_path / "view.html")])
+    assert result.exit_code == 0, result.output
+    page = (tmp_path / "view.html").read_text()
+    assert '"start":0.8' in page and '"observed":[true' in page  # B starts at frame 8 (10 fps); its gap is marked
+    import shutil
+
+    shutil.copytree(out / "tracks", tmp_path / "copy")  # report writes report.html into the folder it is given
+    result = runner.invoke(app, ["report", str(tmp_path / "copy"), "--out", str(tmp_path / "r.html")])
+    assert result.exit_code == 0, result.output
+    import html
+
+    text = html.unescape((tmp_path / "r.html").read_text())
+    assert "13 with a detection, of 16 in the span" in text and "8 to 23" in text

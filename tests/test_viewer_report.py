@@ -147,9 +147,9 @@ def test_viewer_bad_input_is_a_clear_error_and_leaves_the_old_page(fits_a, tmp_p
     out.write_text("old page")
     with pytest.raises(BundleBodyError, match=r"nothing\.npz.*not found"):
         viewer_mod.write_viewer([tmp_path / "nothing.npz"], out, mesh=False)
-    v2 = _rewrite(fits_a, tmp_path / "v2.npz", format_version=np.array(2))
-    with pytest.raises(BundleBodyError, match=r"v2\.npz.*version 2"):
-        viewer_mod.write_viewer([fits_a, v2], out, mesh=False)
+    v3 = _rewrite(fits_a, tmp_path / "v3.npz", format_version=np.array(3))  # a version from the future
+    with pytest.raises(BundleBodyError, match=r"v3\.npz.*version 3"):
+        viewer_mod.write_viewer([fits_a, v3], out, mesh=False)
     with pytest.raises(BundleBodyError, match="no fits file"):
         viewer_mod.write_viewer([], out, mesh=False)
     with pytest.raises(BundleBodyError, match="--decimate"):
@@ -226,7 +226,7 @@ def test_report_uses_a_video_tracks_own_inlier_mask(fits_a, tmp_path):
     import html
 
     text = html.unescape(report_mod.write_report([track / "fits.npz"], tmp_path / "r.html").path.read_text(encoding="utf-8"))
-    assert f"{T_FRAMES - 1} of {T_FRAMES} frames are inliers by the paper's test" in text and "Outliers: 2." in text
+    assert f"{T_FRAMES - 1} of {T_FRAMES} tracked frames are inliers by the paper's test" in text and "Outliers: 2." in text
 
 
 def test_report_of_a_folder(fits_a, fits_robust, tmp_path):

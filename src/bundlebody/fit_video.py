@@ -2,15 +2,18 @@
 
 Output layout (a contract other tools read):
 
-- ``DIR/summary.json``: the video, its frames, fps and size, every track (id, first/last frame, tracked
-  frames, ``E_norm``, inlier frames (:func:`inlier_frames`: the paper's test, reprojection error below
-  ``tau_R``), its fits file) and the timings per stage;
-- ``DIR/tracks/<id>/fits.npz`` and ``summary.json``: each track in the keypoint-input format;
+- ``DIR/summary.json``: the video, its frames, fps and size, every track (id, first/last frame (its span),
+  ``frames`` (the span's length), tracked frames (with a detection), ``E_norm``, inlier frames
+  (:func:`inlier_frames`: the paper's test, reprojection error below ``tau_R``, over the span), its fits
+  file) and the timings per stage;
+- ``DIR/tracks/<id>/fits.npz`` and ``summary.json``: each track in the keypoint-input format, over its
+  span only (``first_frame``, and ``observed`` marking the gap frames without a detection);
 - ``DIR/detections.npz``: every detection (bundlebody's keypoint format; reusable with ``--detections``);
 - ``DIR/overlay.mp4``: the fitted skeletons drawn over the frames, one colour per track;
 - ``DIR/contact_sheet.png``: a grid of overlay frames.
 
-Every file is written to a temporary name and renamed, so an interrupted run leaves no partial file.
+The folder is one result: it is built in a hidden sibling folder and swapped into place at the end, under
+a lock (``fit_video``), so an interrupted run leaves the old result, never a mix.
 """
 
 from __future__ import annotations
@@ -32,7 +35,6 @@ from bundlebody.energy.robust import Robust
 from bundlebody.energy.terms import reprojection_energy
 from bundlebody.fitting import Fit, fit_keypoints
 from bundlebody.io.atomic import atomic_write_json
-from bundlebody.io.fits import write_fit
 from bundlebody.io.keypoints import KeypointSequence
 from bundlebody.prior.gmm import GaussianMixture
 from bundlebody.video.track import Track
@@ -96,6 +98,13 @@ def fit_people(
 ) -> list[TrackFit]:
     """Track every person of sequence and bundle-adjust each track; writes nothing.
 
+    Each track is fitted over its own span (its first to last detection), never over frames before the
+    person appears or after they leave. Frames of a gap inside the span (``observed`` False) have no
+    observation: they start from the nearest detected frame's initialisation (paper section 4) and are
+    bridged by the temporal terms; the detections other tracks leave unclaimed are offered to the inner
+    min only on the track's own frames. Every returned fit has a positive camera scale on every frame
+    (checked; a :class:`BundleBodyError` names the track otherwise).
+
     ``image_size`` (width, height) px; ``focal_px``: a perspective camera's focal length px (None: weak
     perspective); ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter;
     ``status("fit", done, total)`` reports progress per track; ``timings``, if given, gets ``track_s`` and
@@ -115,21 +124,29 @@ def fit_people(
         tracks = track_people(sequence, min_length=min(min_track_length, T), max_tracks=max_tracks)
     timings["track_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    if initialise is None:
+    if initialise is None and tracks:
         from bundlebody.init.lifter import lifter_initialisation as initialise
     people: list[TrackFit] = []
     for number, track in enumerate(tracks):
         report("fit", number, len(tracks))
-        keypoints = torch.from_numpy(track_keypoints(sequence, track)).to(torch.float64)
+        span = slice(track.first, track.last + 1)
+        observed = track.indices[span] >= 0
+        keypoints = torch.from_numpy(track_keypoints(sequence, track)[span]).to(torch.float64)
         init = initialise(body, keypoints)
-        candidates = torch.from_numpy(candidate_detections(sequence, tracks, number)).to(torch.float64) if sequence.max_people > 0 else None
+        candidates = None
+        if sequence.max_people > 0:
+            offered = candidate_detections(sequence, tracks, number)[span]
+            offered[~observed, :, :, 2] = 0.0  # a gap frame is a gap: no other person's detection stands in for it
+            candidates = torch.from_numpy(offered).to(torch.float64)
         fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates,
                             focal_px=focal_px)  # fmt: skip
-        inliers = inlier_frames(fit)
+        _check_camera(fit, number, track.first)
+        inliers = inlier_frames(fit) & observed
         row = {
             "id": number,
             "first_frame": int(track.first),
             "last_frame": int(track.last),
+            "frames": int(fit.frames),
             "tracked_frames": int(track.length),
             "path_cost_px2": float(track.cost),
             "E_norm": float(fit.energy_norm) if np.isfinite(fit.energy_norm) else None,
@@ -137,10 +154,28 @@ def fit_people(
             "inlier_mask": inliers.astype(int).tolist(),
             "fits": str(Path("tracks") / f"{number}" / "fits.npz"),
         }
-        people.append(TrackFit(id=number, track=track, first_frame=0, fit=fit, observed=track.indices >= 0, inliers=inliers, row=row))
+        people.append(TrackFit(id=number, track=track, first_frame=int(track.first), fit=fit, observed=observed, inliers=inliers, row=row))
     report("fit", len(tracks), len(tracks))
     timings["fit_s"] = time.perf_counter() - t0
     return people
+
+
+def _check_camera(fit: Fit, number: int, first_frame: int) -> None:
+    """A fit is valid where it is defined: camera scale positive and finite on every frame."""
+    s = fit.params.camera[:, 0]
+    bad = torch.nonzero(~(torch.isfinite(s) & (s > 0))).reshape(-1)
+    if bad.numel():
+        frame = first_frame + int(bad[0])
+        raise BundleBodyError(f"track {number}: the fitted camera scale is {float(s[bad[0]]):.3g} (not positive) at frame {frame}",
+                              where="fit VIDEO")  # fmt: skip
+
+
+OUTPUT_NAMES = {"summary.json", "detections.npz", "overlay.mp4", "contact_sheet.png", "tracks", "report.html", "view.html"}
+"""What a ``fit VIDEO`` output folder may hold: its own files and the default outputs of ``report`` / ``view``
+on it (replaced with the result, since they describe the old one)."""
+TRACK_NAMES = {"fits.npz", "summary.json", "fits.view.html", "fits.report.html", "fits.bvh", "fits.gltf", "fits.glb",
+               "fits.csv", "fits.export.npz", "fits.smpl.npz"}  # fmt: skip
+"""What ``tracks/<id>/`` may hold: the fit and the default outputs of ``export`` / ``view`` / ``report`` on it."""
 
 
 def fit_video(
@@ -162,12 +197,19 @@ def fit_video(
 ) -> dict:
     """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
 
+    ``out`` is one result, all or nothing: everything is written into a hidden sibling folder and swapped
+    into place at the end (:class:`bundlebody.io.atomic.ResultFolder`), under a lock, so an interrupted run
+    leaves the old result intact, a new run leaves no file of an old one, and a second run into the same
+    ``out`` fails at once. ``out`` must be new, empty or an earlier result (see ``OUTPUT_NAMES``).
+
     ``status(stage, done, total)`` reports progress per stage (``detect``, ``fit``, ``render``).
     ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter.
     ``max_frames``: only the video's first frames.
     ``focal``: the camera (:func:`bundlebody.camera.resolve_focal`): ``"auto"`` (perspective, focal length
     the video's longest side), a focal length in px, or None / ``"none"`` (weak perspective, as the paper).
     """
+    from bundlebody.io.atomic import ResultFolder, checkpoint
+    from bundlebody.io.fits import fit_files, write_fit_files
     from bundlebody.video.decode import probe
     from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
 
@@ -179,55 +221,65 @@ def fit_video(
     except ValueError as error:
         raise BundleBodyError(str(error), where="--focal") from None
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
+    sequence = None
     if detections is not None:
         _, sequence = read_detections(detections)
         if max_frames is not None and sequence.num_frames > max_frames:
-            from bundlebody.io.keypoints import KeypointSequence
-
             sequence = KeypointSequence(keypoints=sequence.keypoints[:max_frames], scores=sequence.scores[:max_frames],
                                         people=sequence.people[:max_frames], image_size=sequence.image_size,
                                         fps=sequence.fps, source=sequence.source)  # fmt: skip
-    else:
-        total = min(info.declared_frames or 0, max_frames or 10**9)
-        detector = make_detector(backend)
-        sequence = detect_video(video, detector, stop=max_frames, progress=lambda i, d: report("detect", i + 1, total))
-    out.mkdir(parents=True, exist_ok=True)
-    write_detections(out / "detections.npz", sequence)
-    timings["detect_s"] = time.perf_counter() - t0
-    T = sequence.num_frames
-    image_size = (float(info.width), float(info.height))
-    fps = info.fps
+    with ResultFolder(out, OUTPUT_NAMES, {"tracks": TRACK_NAMES}) as staging:
+        t0 = time.perf_counter()
+        if sequence is None:
+            total = min(info.declared_frames or 0, max_frames or 10**9)
+            detector = make_detector(backend)
+            sequence = detect_video(video, detector, stop=max_frames, progress=lambda i, d: report("detect", i + 1, total))
+        write_detections(staging / "detections.npz", sequence)
+        checkpoint("video-detections")
+        timings["detect_s"] = time.perf_counter() - t0
+        T = sequence.num_frames
+        image_size = (float(info.width), float(info.height))
+        fps = info.fps
 
-    people = fit_people(sequence, image_size, body, weights, solver_config, prior, preset, min_track_length, max_tracks,
-                        initialise, focal_px, status=status, timings=timings)  # fmt: skip
-    fits = [person.fit for person in people]
-    track_rows = [person.row for person in people]
-    for person in people:
-        write_fit(out / "tracks" / f"{person.id}", person.fit, body, fps=fps, extra_summary={"input": str(video), "track": person.row})
+        people = fit_people(sequence, image_size, body, weights, solver_config, prior, preset, min_track_length, max_tracks,
+                            initialise, focal_px, status=status, timings=timings)  # fmt: skip
+        track_rows = [person.row for person in people]
+        for person in people:
+            try:
+                arrays, text = fit_files(person.fit, body, fps, {"input": str(video), "track": person.row}, person.observed,
+                                         person.first_frame)  # fmt: skip
+            except ValueError as error:
+                raise BundleBodyError(f"track {person.id}: its summary cannot be written ({error}); nothing was written", where=str(out)) from None
+            write_fit_files(staging / "tracks" / f"{person.id}", arrays, text)
+            checkpoint("video-track")
 
-    t0 = time.perf_counter()
-    from bundlebody.viz.overlay import render_overlay
+        t0 = time.perf_counter()
+        from bundlebody.viz.overlay import render_overlay
 
-    render_overlay(video, out / "overlay.mp4", out / "contact_sheet.png", [f.keypoints_2d.numpy() for f in fits],
-                   [f.observed_2d.numpy()[..., 2] for f in fits], fps=fps or 30.0,
-                   progress=lambda i: report("render", i + 1, T))  # fmt: skip
-    timings["render_s"] = time.perf_counter() - t0
-    summary = {
-        "bundlebody_version": __version__,
-        "video": str(video),
-        "frames": T,
-        "fps": fps,
-        "image_size": list(image_size),
-        "preset": preset,
-        "focal_px": focal_px,
-        "tracks": track_rows,
-        "timings": timings,
-        "detections": "detections.npz",
-        "overlay": "overlay.mp4",
-        "contact_sheet": "contact_sheet.png",
-    }
-    atomic_write_json(out / "summary.json", summary)
+        render_overlay(video, staging / "overlay.mp4", staging / "contact_sheet.png", [p.fit.keypoints_2d.numpy() for p in people],
+                       [p.observed for p in people], fps=fps or 30.0, progress=lambda i: report("render", i + 1, T),
+                       first_frames=[p.first_frame for p in people], frames=T)  # fmt: skip
+        timings["render_s"] = time.perf_counter() - t0
+        checkpoint("video-overlay")
+        summary = {
+            "bundlebody_version": __version__,
+            "video": str(video),
+            "frames": T,
+            "fps": fps,
+            "image_size": list(image_size),
+            "preset": preset,
+            "focal_px": focal_px,
+            "tracks": track_rows,
+            "timings": timings,
+            "detections": "detections.npz",
+            "overlay": "overlay.mp4",
+            "contact_sheet": "contact_sheet.png",
+        }
+        try:
+            atomic_write_json(staging / "summary.json", summary)
+        except ValueError as error:
+            raise BundleBodyError(f"the summary cannot be written ({error}); nothing was written", where=str(out)) from None
+        checkpoint("video-summary")
     return summary
 
 

@@ -85,6 +85,19 @@ def rest_initialisation(body: BodyModel, keypoints: torch.Tensor) -> BodyParams:
     return BodyParams(shape, pose, _fill_missing_cameras(camera, conf.sum(-1) > 0))
 
 
+def positive_camera_scale(init: BodyParams) -> BodyParams:
+    """``init`` with every frame whose camera scale is not positive and finite (a degenerate closed-form fit,
+    a hand-made init file) given the camera of the nearest frame whose scale is; unchanged if none is bad.
+    A camera scale ``s <= 0`` puts the body behind a perspective camera and cannot be exported."""
+    s = init.camera[:, 0]
+    good = torch.isfinite(init.camera).all(-1) & (s > 0)
+    if bool(good.all()):
+        return init
+    if not bool(good.any()):
+        raise BundleBodyError("the initialisation has no frame with a positive camera scale", where="init")
+    return BodyParams(init.shape, init.pose, init.camera[nearest_valid_frames(good)].clone())
+
+
 def _fill_missing_cameras(camera: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
     """Frames with no detection copy the nearest frame that has one (paper §4: nearest non-skipped frame)."""
     return camera[nearest_valid_frames(seen)].clone()
@@ -117,6 +130,7 @@ def fit_keypoints(
     keypoints = keypoints.to(torch.float64)
     if init is None:
         init = rest_initialisation(body, keypoints)
+    init = positive_camera_scale(init)
     problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior, candidates=candidates,
                            focal_px=focal_px)  # fmt: skip
     if solver == "lm":

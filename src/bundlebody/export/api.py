@@ -25,7 +25,7 @@ DEFAULT_FPS = 30.0
 
 PER_FRAME_KEYS = (
     "pose", "pose_init", "camera", "camera_init", "keypoints3d", "keypoints3d_init",
-    "keypoints2d", "observed2d", "energy_total",
+    "keypoints2d", "observed2d", "energy_total", "observed",
 )  # fmt: skip
 """Per-frame arrays of the fits format (plus every ``energy_<term>``): the ones ``--decimate`` thins."""
 
@@ -66,6 +66,11 @@ class Clip:
     @property
     def frames(self) -> int:
         return int(self.frame_index.shape[0])
+
+    @property
+    def first_frame(self) -> int:
+        """The video frame of the fit's frame 0 (a track's span start; 0 for a keypoint fit)."""
+        return int(self.data["first_frame"]) if "first_frame" in self.data else 0
 
     @property
     def pose(self) -> np.ndarray:

@@ -2,14 +2,14 @@
 
 **CSV** (``--format csv``): a header and one row per exported frame,
 ``frame, time_s, <name>_x, <name>_y, <name>_z, ...`` for the 17 COCO keypoints in COCO order and
-spelling (53 columns). ``frame`` is the original frame number (``--decimate`` keeps its numbering),
-``time_s = frame / fps``. Metres, the fit's ``keypoints3d`` plus the recovered root translation, in the
+spelling (53 columns). ``frame`` is the original (video) frame number: a video track's ``first_frame`` plus the fit's frame
+(``--decimate`` keeps its numbering), ``time_s = frame / fps``. Metres, the fit's ``keypoints3d`` plus the recovered root translation, in the
 camera frame (x right, y down, z forward) unless ``--up y|z`` asks for a world (``root_motion``).
 
 **npz** (``--format npz``): a copy of the fits file with every key (per-frame arrays thinned by
 ``--decimate``, ``fps`` divided by it; the clip-level scalars such as ``E_norm`` still describe the whole
 fit), plus ``export_root_translation`` ``(T, 3)`` (camera frame, m), ``export_focal_px`` and
-``export_frame_index`` ``(T,)``. It reads back with ``bundlebody.io.fits.read_fits``.
+``export_frame_index`` ``(T,)`` (video frame numbers, from the track's ``first_frame``). It reads back with ``bundlebody.io.fits.read_fits``.
 
 **SMPL-style npz** (``--format smpl``, and beside the copy for SMPL-family fits): the AMASS-style keys
 ``poses (T, 3 J)`` (axis-angle of all J joints of the family in its joint order, 72 / 156 / 165; joints the
@@ -53,8 +53,9 @@ def csv_text(clip, up: str | None = None) -> str:
     points = keypoints_world(clip, up).reshape(clip.frames, -1)
     out = io.StringIO()
     out.write(",".join(header) + "\n")
-    for frame, time, row in zip(clip.frame_index, clip.times, points):
-        out.write(f"{int(frame)},{time:.6f}," + ",".join(f"{v:.6f}" for v in row) + "\n")
+    first = clip.first_frame
+    for frame, row in zip(clip.frame_index, points):
+        out.write(f"{first + int(frame)},{(first + int(frame)) / (clip.fps * clip.decimate):.6f}," + ",".join(f"{v:.6f}" for v in row) + "\n")
     return out.getvalue()
 
 
@@ -68,7 +69,7 @@ def write_npz_copy(path: str | Path, clip) -> Path:
     arrays = dict(clip.data)
     arrays["export_root_translation"] = clip.root_translation.astype(np.float32)
     arrays["export_focal_px"] = np.array(clip.focal, dtype=np.float64)
-    arrays["export_frame_index"] = clip.frame_index.astype(np.int64)
+    arrays["export_frame_index"] = (clip.first_frame + clip.frame_index).astype(np.int64)
     return atomic_save_npz(path, **arrays)
 
 

@@ -2,7 +2,11 @@
 
 ``fits.npz`` keys (T frames, K = 17 COCO keypoints, B optimised bones, S shape parameters):
 
-- ``format``: "bundlebody-fits", ``format_version``: 1, ``bundlebody_version``, ``body_model``.
+- ``format``: "bundlebody-fits", ``format_version``: 2, ``bundlebody_version``, ``body_model``.
+- ``first_frame`` int: the source frame index of the fit's frame 0 (a video track is fitted over its own
+  span, first to last detection; 0 for a keypoint file). ``observed`` (T,) bool: the fitted person has a
+  detection in that frame (a track's gap frames are False: their pose is the temporal terms' bridge, not
+  a measurement).
 - ``keypoint_names`` (17,): COCO order and spelling. ``bone_names`` (B,): the optimised bones.
 - ``shape`` (S,): unconstrained shape; ``shape_native`` (S,): the model's own shape parameters
   (Anny: phenotype sliders in [0, 1]); ``shape_names`` (S,).
@@ -19,6 +23,11 @@
   ``energy_total`` (T,); ``E_norm`` scalar (eq. 9).
 - ``image_size`` (2,) px; ``fps`` scalar (NaN when unknown); ``settings_json``: the energy and
   solver settings used, as JSON text; ``solver``, ``preset``.
+
+Version 1 files (no ``first_frame``, ``observed``) are still read: :func:`read_fits` fills ``first_frame``
+0 and ``observed`` from ``observed2d`` (a frame with any confident keypoint). :func:`read_fits` checks the
+format, the version, the required keys, that numbers are numbers (a string ``fps`` or a complex camera is a
+one-line error naming the key) and that per-frame arrays agree on T.
 """
 
 from __future__ import annotations
@@ -31,10 +40,13 @@ import numpy as np
 from bundlebody._version import __version__
 from bundlebody.config import settings_dict
 from bundlebody.errors import BundleBodyError
-from bundlebody.io.atomic import atomic_save_npz, atomic_write_json
+from bundlebody.io.atomic import ResultFolder, atomic_save_npz, atomic_write_text, checkpoint
 
 FORMAT = "bundlebody-fits"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+FIT_FILES = {"fits.npz", "summary.json"}
+"""What :func:`write_fit` puts in its folder (and all that folder may hold)."""
 REQUIRED_KEYS = ("format", "format_version", "keypoints3d", "keypoints3d_init", "keypoints2d", "keypoint_names",
                  "shape", "pose", "camera", "E_norm")  # fmt: skip
 
@@ -43,14 +55,26 @@ def _np(t) -> np.ndarray:
     return t.detach().cpu().numpy() if hasattr(t, "detach") else np.asarray(t)
 
 
-def fit_arrays(fit, body, fps: float | None = None) -> dict[str, np.ndarray]:
-    """Every array of the fits file for a ``bundlebody.fitting.Fit``."""
+def fit_arrays(fit, body, fps: float | None = None, observed: np.ndarray | None = None, first_frame: int = 0) -> dict[str, np.ndarray]:
+    """Every array of the fits file for a ``bundlebody.fitting.Fit``.
+
+    ``observed`` (T,) bool: frames with a detection of the person (default: frames whose fitted detection
+    has a confident keypoint); ``first_frame``: the source frame of the fit's frame 0.
+    """
     from bundlebody.body.model import COCO17_NAMES
+
+    if observed is None:
+        observed = (_np(fit.observed_2d)[..., 2] > 0).any(-1)
+    observed = np.asarray(observed, dtype=bool).reshape(-1)
+    if observed.shape != (fit.frames,):
+        raise ValueError(f"observed has {observed.shape[0]} frames, the fit {fit.frames}")
 
     total = sum(_np(v) for v in fit.energy_terms.values())
     arrays = {
         "format": np.array(FORMAT),
         "format_version": np.array(FORMAT_VERSION),
+        "first_frame": np.array(int(first_frame), dtype=np.int64),
+        "observed": observed,
         "bundlebody_version": np.array(__version__),
         "body_model": np.array(fit.body_model),
         "keypoint_names": np.array(COCO17_NAMES),
@@ -107,18 +131,110 @@ def fit_summary(fit, extra: dict | None = None) -> dict:
     return summary
 
 
-def write_fit(directory: Path, fit, body, fps: float | None = None, extra_summary: dict | None = None) -> tuple[Path, Path]:
-    """Write ``directory/fits.npz`` and ``directory/summary.json`` atomically; returns both paths."""
+def fit_files(fit, body, fps: float | None = None, extra_summary: dict | None = None, observed: np.ndarray | None = None,
+              first_frame: int = 0) -> tuple[dict[str, np.ndarray], str]:  # fmt: skip
+    """The fits arrays and the summary's JSON text, both built before anything is written (a summary that
+    cannot be serialised, e.g. NaN in the settings, raises ``ValueError`` here and nothing is touched)."""
+    from bundlebody.io.atomic import _json_default
+
+    arrays = fit_arrays(fit, body, fps, observed, first_frame)
+    summary = fit_summary(fit, extra_summary)
+    summary.setdefault("first_frame", int(first_frame))
+    summary.setdefault("observed_frames", int(np.asarray(arrays["observed"]).sum()))
+    text = json.dumps(summary, indent=2, ensure_ascii=False, allow_nan=False, default=_json_default) + "\n"
+    return arrays, text
+
+
+def write_fit_files(directory: Path, arrays: dict[str, np.ndarray], summary_text: str) -> tuple[Path, Path]:
+    """Write ``fits.npz`` then ``summary.json`` into ``directory`` (a folder nobody else sees yet: a staging
+    folder; each file is still written to a temporary name and renamed)."""
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     npz, summary = directory / "fits.npz", directory / "summary.json"
-    atomic_save_npz(npz, **fit_arrays(fit, body, fps))
-    atomic_write_json(summary, fit_summary(fit, extra_summary))
+    atomic_save_npz(npz, **arrays)
+    checkpoint("fit-npz-written")
+    atomic_write_text(summary, summary_text)
     return npz, summary
 
 
+def write_fit(directory: Path, fit, body, fps: float | None = None, extra_summary: dict | None = None,
+              observed: np.ndarray | None = None, first_frame: int = 0) -> tuple[Path, Path]:  # fmt: skip
+    """Write ``directory/fits.npz`` and ``directory/summary.json`` as one result; returns both paths.
+
+    All or nothing: both are serialised first, written into a hidden sibling folder and swapped into place
+    (:class:`bundlebody.io.atomic.ResultFolder`): a reader sees the old pair or the new pair, never one of
+    each, and a second run into the same folder fails with a one-line error while the first holds it. The
+    folder may hold only these two files (anything else is refused, never deleted).
+    """
+    directory = Path(directory)
+    try:
+        arrays, text = fit_files(fit, body, fps, extra_summary, observed, first_frame)
+    except ValueError as error:
+        raise BundleBodyError(f"the fit's summary cannot be written ({error}); nothing was written", where=str(directory)) from None
+    with ResultFolder(directory, FIT_FILES) as staging:
+        write_fit_files(staging, arrays, text)
+    return directory / "fits.npz", directory / "summary.json"
+
+
+_SCALARS = {"format_version": "a whole number", "fps": "a number", "focal_px": "a number", "E_norm": "a number"}
+_NUMERIC = ("keypoints3d", "keypoints3d_init", "keypoints2d", "shape", "pose", "camera", "observed2d", "pose_init",
+            "camera_init", "shape_init", "shape_native", "energy_total", "image_size", "first_frame", "observed")  # fmt: skip
+_PER_FRAME = {"keypoints3d": (17, 3), "keypoints3d_init": (17, 3), "keypoints2d": (17, 2), "observed2d": (17, 3), "camera": (3,),
+              "pose_init": None, "camera_init": (3,), "energy_total": (), "observed": ()}  # fmt: skip
+
+
+def _is_real(value: np.ndarray) -> bool:
+    return value.dtype.kind in "biuf"
+
+
+def _scalar(data: dict, key: str, where: str) -> float:
+    value = np.asarray(data[key])
+    if value.shape != () or not _is_real(value) or value.dtype.kind == "b":
+        shown = repr(value.item()) if value.size == 1 and value.dtype.kind in "USO" else f"{value.dtype} {value.shape}"
+        raise BundleBodyError(f"key {key!r} must be {_SCALARS.get(key, 'a number')}, got {shown}", where=where)
+    return float(value)
+
+
+def _check_fits(data: dict[str, np.ndarray], where: str) -> None:
+    """Numbers are numbers, scalars are scalars, per-frame arrays agree on T (module docstring)."""
+    for key in ("fps", "focal_px", "E_norm"):
+        if key in data:
+            number = _scalar(data, key, where)
+            if key != "E_norm" and np.isfinite(number) and number <= 0:
+                raise BundleBodyError(f"key {key!r} must be positive (or NaN: unknown), got {number:g}", where=where)
+    for key in _NUMERIC:
+        if key in data and not _is_real(np.asarray(data[key])):
+            raise BundleBodyError(f"key {key!r} must hold real numbers, got dtype {np.asarray(data[key]).dtype}", where=where)
+    for key in [k for k in data if k.startswith("energy_")]:
+        if not _is_real(np.asarray(data[key])):
+            raise BundleBodyError(f"key {key!r} must hold real numbers, got dtype {np.asarray(data[key]).dtype}", where=where)
+    names = np.asarray(data["keypoint_names"])
+    if names.dtype.kind != "U" or names.shape != (17,):
+        raise BundleBodyError(f"key 'keypoint_names' must be 17 names, got {names.dtype} {names.shape}", where=where)
+    pose = np.asarray(data["pose"])
+    if pose.ndim != 3 or pose.shape[-1] != 3:
+        raise BundleBodyError(f"key 'pose' must be (T, B, 3), got {pose.shape}", where=where)
+    T = pose.shape[0]
+    if T == 0:
+        raise BundleBodyError("empty track: key 'pose' has 0 frames, nothing to read", where=where)
+    if np.asarray(data["shape"]).ndim != 1:
+        raise BundleBodyError(f"key 'shape' must be (S,), got {np.asarray(data['shape']).shape}", where=where)
+    for key, tail in _PER_FRAME.items():
+        if key not in data:
+            continue
+        shape = np.shape(data[key])
+        expected = (T, *pose.shape[1:]) if tail is None else (T, *tail)
+        if shape != expected:
+            raise BundleBodyError(f"key {key!r} has shape {shape}, expected {expected} (T = {T} from 'pose')", where=where)
+    first = np.asarray(data["first_frame"])
+    if first.shape != () or first.dtype.kind not in "iu" or int(first) < 0:
+        raise BundleBodyError(f"key 'first_frame' must be a whole number >= 0, got {first!r}", where=where)
+
+
 def read_fits(path: Path) -> dict[str, np.ndarray]:
-    """Read a fits file, checking its format, version and required keys (errors name the file and key)."""
+    """Read a fits file, checking its format, version, keys and their types (errors name the file and key).
+
+    A version 1 file gets ``first_frame`` (0) and ``observed`` (frames with a confident fitted detection).
+    """
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -129,13 +245,29 @@ def read_fits(path: Path) -> dict[str, np.ndarray]:
         raise BundleBodyError(f"not a readable fits npz ({error})", where=str(path)) from None
     if str(data.get("format", "")) != FORMAT:
         raise BundleBodyError(f"not a bundlebody fits file (format {str(data.get('format', 'missing'))!r})", where=str(path))
-    version = int(data["format_version"])
-    if version != FORMAT_VERSION:
+    if "format_version" not in data:
+        raise BundleBodyError("missing key 'format_version'", where=str(path))
+    raw = _scalar(data, "format_version", str(path))
+    if not float(raw).is_integer() or int(raw) not in READABLE_VERSIONS:
         raise BundleBodyError(
-            f"fits format version {version}, this bundlebody ({__version__}) reads version {FORMAT_VERSION}",
+            f"fits format version {raw:g}, this bundlebody ({__version__}) reads versions "
+            f"{', '.join(str(v) for v in READABLE_VERSIONS)}",
             where=str(path),
         )
+    version = int(raw)
     for key in REQUIRED_KEYS:
         if key not in data:
             raise BundleBodyError(f"missing key {key!r}", where=str(path))
+    if version >= 2:
+        for key in ("first_frame", "observed"):
+            if key not in data:
+                raise BundleBodyError(f"missing key {key!r} (format version {version})", where=str(path))
+    else:
+        data["first_frame"] = np.array(0, dtype=np.int64)
+    _check_fits(data, str(path))
+    if version < 2:
+        observed2d = data.get("observed2d")
+        T = np.shape(data["pose"])[0]
+        data["observed"] = (np.asarray(observed2d)[..., 2] > 0).any(-1) if observed2d is not None else np.ones(T, bool)
+    data["observed"] = np.asarray(data["observed"]).astype(bool)
     return data

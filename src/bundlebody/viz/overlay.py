@@ -16,8 +16,13 @@ from bundlebody.viz.plots import COCO17_EDGES
 COLOURS = ((230, 57, 70), (29, 120, 220), (40, 167, 69), (255, 159, 28), (142, 68, 173), (23, 190, 207))
 
 
-def draw_skeletons(frame: np.ndarray, skeletons: Sequence[np.ndarray | None], width: int = 3) -> np.ndarray:
-    """Draw each ``(17, 2)`` px skeleton (None: not in this frame) on an RGB ``(H, W, 3)`` frame; returns a copy."""
+def draw_skeletons(frame: np.ndarray, skeletons: Sequence[np.ndarray | None], width: int = 3,
+                   observed: Sequence[bool] | None = None) -> np.ndarray:  # fmt: skip
+    """Draw each ``(17, 2)`` px skeleton (None: not in this frame) on an RGB ``(H, W, 3)`` frame; returns a copy.
+
+    ``observed[k]`` False (a gap frame of track k: no detection, the fit bridges it): drawn as a thin dashed
+    outline in a faded colour, without joints, so it is never mistaken for a measured frame.
+    """
     image = Image.fromarray(frame)
     draw = ImageDraw.Draw(image)
     r = max(2, width)
@@ -25,6 +30,11 @@ def draw_skeletons(frame: np.ndarray, skeletons: Sequence[np.ndarray | None], wi
         if points is None or not np.isfinite(points).all():
             continue
         colour = COLOURS[k % len(COLOURS)]
+        if observed is not None and not observed[k]:
+            faded = tuple(int(0.45 * c + 0.55 * 255) for c in colour)
+            for a, b in COCO17_EDGES:
+                _dashed(draw, points[a], points[b], faded, max(1, width // 2), dash=3 * width)
+            continue
         for a, b in COCO17_EDGES:
             draw.line([tuple(points[a]), tuple(points[b])], fill=colour, width=width)
         for x, y in points:
@@ -32,27 +42,57 @@ def draw_skeletons(frame: np.ndarray, skeletons: Sequence[np.ndarray | None], wi
     return np.asarray(image)
 
 
+def _dashed(draw, a, b, colour, width: int, dash: int) -> None:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    length = float(np.hypot(*(b - a)))
+    steps = max(1, int(length // max(dash, 1)))
+    for i in range(0, steps, 2):
+        p, q = a + (b - a) * (i / steps), a + (b - a) * (min(i + 1, steps) / steps)
+        draw.line([tuple(p), tuple(q)], fill=colour, width=width)
+
+
+def skeletons_at(t: int, tracks_2d: Sequence[np.ndarray], tracks_observed: Sequence[np.ndarray],
+                 first_frames: Sequence[int]) -> tuple[list[np.ndarray | None], list[bool]]:  # fmt: skip
+    """Each track's skeleton at video frame ``t`` (None outside its span) and whether it is observed there."""
+    skeletons: list[np.ndarray | None] = []
+    seen: list[bool] = []
+    for points, observed, first in zip(tracks_2d, tracks_observed, first_frames):
+        local = t - int(first)
+        inside = 0 <= local < points.shape[0]
+        skeletons.append(points[local] if inside else None)
+        seen.append(bool(observed[local]) if inside else False)
+    return skeletons, seen
+
+
 def render_overlay(
     video: Path,
     out_video: Path,
     out_sheet: Path,
     tracks_2d: Sequence[np.ndarray],
-    tracks_seen: Sequence[np.ndarray],
+    tracks_observed: Sequence[np.ndarray],
     fps: float,
     sheet_frames: int = 8,
     progress: Callable[[int], None] | None = None,
+    first_frames: Sequence[int] | None = None,
+    frames: int | None = None,
 ) -> None:
     """Write ``out_video`` (H.264 or MPEG-4, yuv420p) and ``out_sheet`` (PNG grid) atomically.
 
-    ``tracks_2d[k]`` ``(T, 17, 2)`` px: track k's fitted projections; ``tracks_seen[k]`` ``(T, 17)``: the
-    confidences of its matched detections (a frame with none is drawn only if the fit covers it).
+    ``tracks_2d[k]`` ``(T_k, 17, 2)`` px: track k's fitted projections over its span, which starts at video
+    frame ``first_frames[k]`` (default 0); nothing of track k is drawn outside it. ``tracks_observed[k]``
+    ``(T_k,)`` bool (or ``(T_k, 17)`` confidences): frames with a detection; the others (gaps) are drawn
+    dashed and faded. ``frames``: the video frames to write (default: up to the last track's end, or all).
     """
     import av
 
     from bundlebody.video.decode import iter_frames, probe
 
     info = probe(video)
-    T = tracks_2d[0].shape[0] if tracks_2d else (info.declared_frames or 0)
+    first_frames = [0] * len(tracks_2d) if first_frames is None else [int(f) for f in first_frames]
+    observed = [np.asarray(o).reshape(np.shape(o)[0], -1).max(-1) > 0 for o in tracks_observed]
+    if frames is None:
+        frames = max((f + k.shape[0] for f, k in zip(first_frames, tracks_2d)), default=info.declared_frames or 0)
+    T = int(frames)
     wanted = set(np.linspace(0, max(T - 1, 0), num=min(sheet_frames, max(T, 1))).round().astype(int).tolist())
     thumbs: list[np.ndarray] = []
     width, height = info.width - info.width % 2, info.height - info.height % 2  # yuv420p needs even sizes
@@ -62,10 +102,10 @@ def render_overlay(
         with av.open(str(tmp), "w") as container:
             stream = _video_stream(container, fps, width, height)
             for t, frame in enumerate(iter_frames(video)):
-                if tracks_2d and t >= T:
+                if T and t >= T:
                     break
-                skeletons = [k[t] for k in tracks_2d]
-                drawn = draw_skeletons(frame, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)))[:height, :width]
+                skeletons, seen = skeletons_at(t, tracks_2d, observed, first_frames)
+                drawn = draw_skeletons(frame, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)), observed=seen)[:height, :width]
                 for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(drawn), format="rgb24")):
                     container.mux(packet)
                 if t in wanted:

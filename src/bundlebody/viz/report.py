@@ -19,8 +19,12 @@ Each section holds, from the fits file (``bundlebody.io.fits``) and the ``summar
 * **reprojection error** in pixels per frame (mean over the detections with confidence > 0) and the
   **keypoint confidence** ``observed2d[..., 2]`` over time (a frames x keypoints map and its mean);
 * **overlay frames**: a few frames (first, thirds, last, and the worst ``E_R``) drawn as 2D skeletons on
-  a blank canvas of the image size, the observed detections against the fitted ``keypoints2d`` (there is
-  no video to draw them on).
+  a blank canvas of the image size, the observed detections against the fitted ``keypoints2d`` (the report
+  does not decode the video; ``overlay.mp4`` of ``fit VIDEO`` draws on it).
+
+Frames are numbered as in the source video: a video track is fitted over its own span (``first_frame``
+on); its gap frames (``observed`` False: no detection, the pose only bridges them) are shaded grey in the
+plots and drawn dashed in the overlay frames, and "frames" counts the frames with a detection.
 """
 
 from __future__ import annotations
@@ -132,9 +136,17 @@ def energy_figure(frames: np.ndarray, terms: dict[str, np.ndarray], total: np.nd
     return _png(fig)
 
 
-def reprojection_figure(frames, e_r, tau_r, inlier, error_px) -> str:
+def _shade_gaps(ax, frames, seen) -> None:
+    if seen is None:
+        return
+    for f in frames[~seen]:
+        ax.axvspan(f - 0.5, f + 0.5, color="#888", alpha=0.15, lw=0)
+
+
+def reprojection_figure(frames, e_r, tau_r, inlier, error_px, seen=None) -> str:
     fig = _figure(10, 2.6)
     left, right = fig.subplots(1, 2)
+    _shade_gaps(right, frames, seen)
     if e_r is not None:
         left.plot(frames, e_r, lw=1.2, color="#2f7fc1", label="e_R = E_R / lambda_R")
         if tau_r is not None:
@@ -146,7 +158,7 @@ def reprojection_figure(frames, e_r, tau_r, inlier, error_px) -> str:
     else:
         left.text(0.5, 0.5, "lambda_R unknown or 0:\nno unweighted e_R", ha="center", va="center", transform=left.transAxes)
     right.plot(frames, error_px, lw=1.2, color="#3a9a4a")
-    right.set_title("mean 2D distance, fitted to observed keypoints (px)", fontsize=9)
+    right.set_title("mean 2D distance, fitted to observed keypoints (px)" + (" (grey: no detection)" if seen is not None and not seen.all() else ""), fontsize=9)
     for ax in (left, right):
         ax.set_xlabel("frame", fontsize=8)
         ax.tick_params(labelsize=8)
@@ -173,7 +185,7 @@ def confidence_figure(frames: np.ndarray, confidence: np.ndarray, names: Sequenc
     return _png(fig)
 
 
-def overlay_figure(picks, frames, observed, fitted, image_size, e_r) -> str:
+def overlay_figure(picks, frames, observed, fitted, image_size, e_r, seen_frames=None) -> str:
     from bundlebody.viz.plots import COCO17_EDGES
 
     W, H = float(image_size[0]), float(image_size[1])
@@ -189,17 +201,18 @@ def overlay_figure(picks, frames, observed, fitted, image_size, e_r) -> str:
         ax.add_patch(_rectangle(W, H))
         obs, fit = observed[t], fitted[t]
         seen = obs[:, 2] > 0
+        gap = seen_frames is not None and not seen_frames[t]
         for a, b in COCO17_EDGES:
             if seen[a] and seen[b]:
                 ax.plot(obs[[a, b], 0], obs[[a, b], 1], ls="--", lw=1.1, color=OBSERVED_COLOR, alpha=0.7)
-            ax.plot(fit[[a, b], 0], fit[[a, b], 1], lw=1.8, color=FIT_COLOR)
+            ax.plot(fit[[a, b], 0], fit[[a, b], 1], lw=1.0 if gap else 1.8, ls=":" if gap else "-", color=FIT_COLOR, alpha=0.5 if gap else 1.0)
         ax.scatter(obs[seen, 0], obs[seen, 1], s=10 + 25 * obs[seen, 2], c=OBSERVED_COLOR, alpha=0.8, zorder=3, lw=0)
         ax.set_xlim(0, W)
         ax.set_ylim(H, 0)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        title = f"frame {int(frames[t])}"
+        title = f"frame {int(frames[t])}" + (" (no detection)" if gap else "")
         if e_r is not None:
             title += f", E_R {e_r[t]:.3g}"
         ax.set_title(title, fontsize=9)
@@ -275,7 +288,12 @@ def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
     for key in ("observed2d", "image_size"):
         if key not in data:
             raise BundleBodyError(f"missing key {key!r} (needed for the report)", where=str(path))
-    frames = np.asarray(data["export_frame_index"]) if "export_frame_index" in data else np.arange(T)
+    first_frame = int(data["first_frame"]) if "first_frame" in data else 0
+    frames = np.asarray(data["export_frame_index"]) if "export_frame_index" in data else first_frame + np.arange(T)
+    seen_frames = np.asarray(data["observed"], bool) if "observed" in data else np.ones(T, bool)
+    if seen_frames.shape != (T,):
+        raise BundleBodyError(f"key 'observed' has shape {seen_frames.shape}, expected {(T,)}", where=str(path))
+    tracked = int(seen_frames.sum())
     observed = _per_frame(data, "observed2d", T, path, (17, 3))
     fitted = _per_frame(data, "keypoints2d", T, path, (17, 2))
     image_size = np.asarray(data["image_size"], dtype=np.float64)
@@ -308,7 +326,7 @@ def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
         outliers = frames[~inlier]
         listed = ", ".join(str(int(f)) for f in outliers[:40]) + (" ..." if len(outliers) > 40 else "")
         inlier_text = (
-            f"{inlier_count} of {T} frames are inliers by the paper's test applied to the fit (reprojection error "
+            f"{inlier_count} of {tracked} tracked frames are inliers by the paper's test applied to the fit (reprojection error "
             f"with the 5-px hinge below tau_R = 50 px; frames without a detection are outliers); the energy itself "
             f"had no truncation" + (f". Outliers: {listed}." if len(outliers) else ".")
         )
@@ -340,7 +358,8 @@ def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
     fps = float(data["fps"]) if "fps" in data else float("nan")
     facts: list[tuple[str, object]] = [
         ("file", str(path)),
-        ("frames", T),
+        ("frames", tracked if tracked == T else f"{tracked} with a detection, of {T} in the span"),
+        ("video frames", f"{int(frames[0])} to {int(frames[-1])}"),
         ("frame rate", f"{fps:g} fps" if math.isfinite(fps) else "unknown"),
         ("body model", str(data.get("body_model", "?"))),
         ("solver / preset", f"{data.get('solver', '?')} / {data.get('preset', '?')}"),
@@ -370,13 +389,14 @@ def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
         _img(energy_figure(frames, terms, total), f"per-frame energy terms of {label}"),
         "<h3>Inlier frames and reprojection</h3>",
         f'<p class="inliers">{html.escape(inlier_text)}</p>',
-        _img(reprojection_figure(frames, e_r, None if tau_r is None else float(tau_r), inlier, error_px), f"reprojection of {label}"),
+        _img(reprojection_figure(frames, e_r, None if tau_r is None else float(tau_r), inlier, error_px, seen_frames), f"reprojection of {label}"),
         "<h3>Keypoint confidence</h3>",
         _img(confidence_figure(frames, conf, names), f"keypoint confidence of {label}"),
         "<h3>Overlay frames</h3>",
-        '<p class="note">Observed detections (dashed, dots sized by confidence) and the fitted projection, on a blank '
-        "canvas of the image size: bundlebody has no video to draw them on.</p>",
-        _img(overlay_figure(picks, frames, observed, fitted, image_size, terms.get("E_R")), f"overlay frames of {label}"),
+        '<p class="note">Observed detections (dashed, dots sized by confidence) and the fitted projection (dotted on a '
+        "frame without a detection), on a blank canvas of the image size (the report does not decode the video; "
+        "fit VIDEO's overlay.mp4 draws on it).</p>",
+        _img(overlay_figure(picks, frames, observed, fitted, image_size, terms.get("E_R"), seen_frames), f"overlay frames of {label}"),
     ]
     if settings_rows:
         parts += ["<details><summary>energy settings</summary>", _table(settings_rows), "</details>"]
@@ -384,7 +404,7 @@ def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
         parts.append(f'<p class="note">{html.escape(note)}</p>')
     parts.append("</section>")
     row = {
-        "anchor": anchor, "label": label, "path": str(path), "frames": T, "E_norm": e_norm,
+        "anchor": anchor, "label": label, "path": str(path), "frames": tracked, "E_norm": e_norm,
         "inliers": inlier_count, "mean_conf": float(conf.mean()),
         "mean_px": float(np.nanmean(error_px)) if np.isfinite(error_px).any() else float("nan"),
     }  # fmt: skip

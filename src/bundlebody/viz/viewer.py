@@ -17,14 +17,17 @@ The page (``viewer_assets/viewer.html``) carries everything it needs inline and 
     ray to the current root;
 
 * a timeline (scrubber, play/pause, speed) in seconds: tracks of different frame rates play in step, each
-  showing its last frame at or before the playhead (frames are never interpolated).
+  showing its last frame at or before the playhead (frames are never interpolated). A video track starts
+  at its ``first_frame`` (its span: first to last detection) and is hidden outside it; frames of a gap
+  (``observed`` False: no detection, the pose bridges it) are drawn dimmed, without joints.
 
 World axes: the glTF world, Y up, metres (``root_motion.CAMERA_TO_WORLD["y"]``). The grid is drawn at the
 lowest keypoint of the clip: the fit knows no floor. A track with more than ``max_frames`` frames is
 decimated (every N-th frame, as ``export --decimate``), which the page says.
 
-``video``: drawing the source video behind the body needs video decoding, which bundlebody does not have
-yet; the option is accepted and the page and the command say it is not supported, nothing is faked.
+``video``: drawing the source video behind the body is not implemented in the viewer yet (bundlebody does
+decode videos: ``bundlebody.video.decode``); the option is accepted and the page and the command say it is
+not supported, nothing is faked.
 """
 
 from __future__ import annotations
@@ -52,8 +55,8 @@ PALETTE = ("#e8743b", "#2f7fc1", "#3a9a4a", "#c03a5b", "#8a5cc2", "#8c6d31", "#d
 BACKGROUND = "#f4f4f2"
 MAX_FRAMES = 3000
 VIDEO_NOTE = (
-    "--video is not supported yet: bundlebody has no video decoding, so the page shows the 3D scene only "
-    "(no video frames behind the body)."
+    "--video is not supported yet: the viewer does not draw video frames behind the body, so the page shows "
+    "the 3D scene only."
 )
 ALLOWED_URLS = ("http://www.w3.org/1999/xhtml",)
 """The only URL text in a page: an XML namespace name inside three.js (``createElementNS``), never fetched."""
@@ -100,6 +103,8 @@ def track_data(clip, body, color: str, label: str, notes: Sequence[str] = ()) ->
         doc, blob = build_gltf(clip, body)
         glb = base64.b64encode(glb_bytes(doc, blob)).decode("ascii")
     e_norm = float(clip.data["E_norm"]) if "E_norm" in clip.data else float("nan")
+    first_frame = int(clip.data["first_frame"]) if "first_frame" in clip.data else 0
+    observed = np.asarray(clip.data["observed"], bool) if "observed" in clip.data else np.ones(clip.frames, bool)
     W, H = clip.image_size
     return {
         "name": label,
@@ -110,8 +115,11 @@ def track_data(clip, body, color: str, label: str, notes: Sequence[str] = ()) ->
         "fps": clip.fps,
         "fps_assumed": clip.fps_assumed,
         "decimate": clip.decimate,
-        "frame_index": [int(i) for i in clip.frame_index],
+        "frame_index": [int(first_frame + i) for i in clip.frame_index],
         "times": [round(float(t), 6) for t in clip.times],
+        "start": round(first_frame / (clip.fps * clip.decimate), 6),
+        "observed": [bool(v) for v in observed],
+        "observed_frames": int(np.asarray(observed).sum()),
         "keypoints": _b64(keypoints),
         "root": _b64(root),
         "glb": glb,
