@@ -1,0 +1,132 @@
+"""The command line's own checks and texts (issue 14): option ranges, --out before any work, help strings
+whose square brackets survive the help formatter, no Warp banner. Every error is one line, exit code 2."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bundlebody.cli import app
+
+runner = CliRunner()
+WIDE = {"COLUMNS": "400"}
+
+
+def _coco(path: Path) -> Path:
+    kp = []
+    for k in range(17):
+        kp += [200.0 + 5 * k, 100.0 + 20 * k, 0.9]
+    path.write_text(json.dumps([{"image_id": t, "category_id": 1, "keypoints": kp, "score": 0.9} for t in range(3)]))
+    return path
+
+
+def _one_line_error(result, *fragments: str) -> str:
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def _help(*command: str) -> str:
+    result = runner.invoke(app, [*command, "--help"], env=WIDE)
+    assert result.exit_code == 0, result.output
+    return " ".join(result.output.replace("│", " ").split())
+
+
+def test_help_keeps_square_brackets():
+    assert "TOML file with [energy] and [solver] overrides" in _help("fit")
+    assert "pip install 'bundlebody[yolo]'" in _help("detect")
+    assert "TOML file with [energy] overrides" in _help("benchmark", "mocap")
+
+
+def test_help_texts_are_current():
+    export = _help("export")
+    assert "perspective fit" in export and "focal_px" in export and "own focal length" in export
+    view = _help("view")
+    assert "no video decoding" not in view and "NOT SUPPORTED YET" in view
+    assert "1-65535" in view
+
+
+@pytest.mark.parametrize("value", ["-1", "0"])
+def test_max_iters_must_be_positive(tmp_path, value):
+    result = runner.invoke(app, ["fit", str(_coco(tmp_path / "c.json")), "--out", str(tmp_path / "o"), "--max-iters", value])
+    _one_line_error(result, "--max-iters", value)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("port", ["70000", "-1", "65536"])
+def test_view_port_range(tmp_path, port):
+    result = runner.invoke(app, ["view", str(tmp_path / "fits.npz"), "--serve", "--port", port])
+    _one_line_error(result, "--port", port)
+
+
+def test_fit_out_is_an_existing_file_or_under_one(tmp_path):
+    coco = _coco(tmp_path / "c.json")
+    blocker = tmp_path / "taken.txt"
+    blocker.write_text("mine")
+    _one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(blocker)]), "--out", "not a folder")
+    _one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(blocker / "run")]), "--out", "is a file")
+    assert blocker.read_text() == "mine"
+
+
+def test_detect_out_is_a_folder_or_under_a_file(tmp_path):
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"")
+    folder = tmp_path / "detections.npz"
+    folder.mkdir()
+    _one_line_error(runner.invoke(app, ["detect", str(video), "--out", str(folder)]), "--out", "is a folder")
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    _one_line_error(runner.invoke(app, ["detect", str(video), "--out", str(blocker / "d.npz")]), "--out", "is a file")
+
+
+def test_view_and_report_out_checked(tmp_path):
+    folder = tmp_path / "page.html"
+    folder.mkdir()
+    _one_line_error(runner.invoke(app, ["view", str(tmp_path / "fits.npz"), "--out", str(folder)]), "--out", "is a folder")
+    _one_line_error(runner.invoke(app, ["report", str(tmp_path), "--out", str(folder)]), "--out", "is a folder")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into any folder")
+def test_out_not_writable(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        result = runner.invoke(app, ["fit", str(_coco(tmp_path / "c.json")), "--out", str(locked / "run")])
+        _one_line_error(result, "--out", "permission denied")
+    finally:
+        locked.chmod(0o755)
+
+
+def test_bad_config_and_prior_are_one_line(tmp_path):
+    coco = _coco(tmp_path / "c.json")
+    binary = tmp_path / "settings.toml"
+    binary.write_bytes(bytes(range(256)))
+    for config, fragment in ((binary, "not UTF-8"), (tmp_path, "folder")):
+        result = runner.invoke(app, ["fit", str(coco), "--out", str(tmp_path / "o"), "--config", str(config), "--quiet"])
+        _one_line_error(result, fragment)
+    energy = tmp_path / "energy.toml"
+    energy.write_text("energy = 3\n")
+    _one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(tmp_path / "o"), "--config", str(energy)]), "[energy]")
+
+
+def test_no_warp_banner(tmp_path):
+    """A command that loads Anny (whose skinning initialises warp) prints nothing about CUDA."""
+    out = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "bundlebody.cli", "fit", str(_coco(tmp_path / "c.json")), "--out", str(out),
+         "--solver", "none", "--init", "rest", "--quiet"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "Warp" not in result.stderr and "CUDA" not in result.stderr and "Warp" not in result.stdout, result.stderr
+    assert (out / "fits.npz").exists()
