@@ -55,7 +55,9 @@ class _Waiting:
     def _run(self) -> None:
         start = time.perf_counter()
         while not self._stop.wait(1.0):
-            sys.stderr.write(f"\r{self.message} {time.perf_counter() - start:4.0f} s")
+            # ends with "\r": a log line printed meanwhile (Anny's own build note) starts at column 0 and
+            # overwrites the timer instead of being glued onto it; the next tick goes on the next line
+            sys.stderr.write(f"\r{self.message} {time.perf_counter() - start:4.0f} s\r")
             sys.stderr.flush()
 
     def __enter__(self) -> "_Waiting":

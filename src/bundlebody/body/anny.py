@@ -449,7 +449,7 @@ def _load_anny(skinning: str | None, dtype: torch.dtype):
     configure_anny_cache()
     first_build = not anny_cache_ready()
     if first_build:
-        log.warning("Building the Anny body model once (about a minute); later runs load it in under a second.")
+        log.warning("Building the Anny body model once (a few minutes); later runs load it in under a second.")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import anny
