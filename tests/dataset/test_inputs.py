@@ -68,3 +68,24 @@ def test_split_clips():
     clips = split_clips(item, 600, 25.0, 10.0)  # a 100-frame tail (< half) joins the clip before it
     assert [(c.start, c.stop) for c in clips] == [(0, 250), (250, 600)]
     assert len({c.video_id for c in clips}) == 2 and clips[1].video_id.endswith("-c0001")
+
+
+def test_plan_splits_keypoint_inputs_and_records_unreadable_ones(tmp_path):
+    """The driver's plan: a 60-frame keypoint file at 25 fps in 1-s clips, an unreadable file as a failure."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from synthetic_people import sequence
+
+    from bundlebody.dataset.engine import plan
+    from bundlebody.dataset.job import BuildSettings
+    from bundlebody.io.keypoints import write_keypoints_npz
+
+    write_keypoints_npz(tmp_path / "walk.npz", sequence(60, [dict(frames=range(60), x0=200, dx=1)], fps=25.0))
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    clips, failures = plan([tmp_path], BuildSettings(clip_seconds=1.0))
+    assert [(c.start, c.stop) for c in clips] == [(0, 25), (25, 60)]
+    assert len(failures) == 1 and failures[0].clip_rows[0]["reason"] == "failed" and "bad.npz" in failures[0].clip_rows[0]["message"]
+    whole, _ = plan([tmp_path / "walk.npz"], BuildSettings())
+    assert len(whole) == 1 and whole[0].stop is None
+    assert BuildSettings(clip_seconds=1.0).hash != BuildSettings().hash == BuildSettings().hash
