@@ -31,12 +31,17 @@ def test_fit_video_writes_the_documented_layout(multi_person, tmp_path_factory):
         assert summary["timings"][key] >= 0
     for track in summary["tracks"]:
         fits = read_fits(out / track["fits"])
-        assert fits["keypoints3d"].shape == (12, 17, 3) and np.isfinite(fits["keypoints3d"]).all()
-        assert json.loads((out / "tracks" / str(track["id"]) / "summary.json").read_text())["frames"] == 12
+        span = track["last_frame"] - track["first_frame"] + 1  # a track is fitted over its own span
+        assert fits["keypoints3d"].shape == (span, 17, 3) and np.isfinite(fits["keypoints3d"]).all()
+        assert json.loads((out / "tracks" / str(track["id"]) / "summary.json").read_text())["frames"] == span
         assert 0 <= track["inlier_frames"] <= 12
     assert (out / "overlay.mp4").stat().st_size > 1000 and (out / "contact_sheet.png").stat().st_size > 1000
     assert (out / "detections.npz").exists()
     assert not list(out.rglob("*.tmp*"))
+    # the fast version of tests/test_real_clips.py: export, view and report accept every track of a real clip
+    from test_real_clips import check_result
+
+    check_result(out, tmp_path_factory.mktemp("readers"))
 
 
 def test_not_a_video_gives_a_one_line_error(tmp_path):
