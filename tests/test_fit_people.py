@@ -88,3 +88,17 @@ def test_fit_video_writes_what_fit_people_returns(people, anny32, tmp_path, monk
 
     text = html.unescape((tmp_path / "r.html").read_text())
     assert "13 with a detection, of 16 in the span" in text and "8 to 23" in text
+
+
+def test_a_non_positive_initial_camera_scale_takes_the_nearest_positive_one():
+    import torch
+
+    from bundlebody.fitting import positive_camera_scale
+    from bundlebody.solve.problem import BodyParams
+
+    camera = torch.tensor([[2.0, 0, 0], [3.0, 1, 1], [-5.0, 2, 2], [float("nan"), 3, 3], [4.0, 4, 4]], dtype=torch.float64)
+    init = BodyParams(torch.zeros(3, dtype=torch.float64), torch.zeros(5, 2, 3, dtype=torch.float64), camera)
+    fixed = positive_camera_scale(init).camera
+    assert fixed[:, 0].tolist() == [2.0, 3.0, 3.0, 4.0, 4.0]  # frame 2 from frame 1 (tie: earlier), frame 3 from 4
+    ok = BodyParams(init.shape, init.pose, camera.abs().nan_to_num(1.0))
+    assert positive_camera_scale(ok) is ok

@@ -111,6 +111,9 @@ def test_write_fit_replaces_the_whole_pair_and_refuses_foreign_folders(small_fit
     write_fit(folder, small_fit, anny32, fps=25.0)
     assert float(read_fits(folder / "fits.npz")["fps"]) == 25.0
     assert sorted(p.name for p in folder.iterdir()) == ["fits.npz", "summary.json"]
+    (folder / "fits.bvh").write_text("an export of the old fit")  # derived from the old fit: replaced with it
+    write_fit(folder, small_fit, anny32, fps=10.0)
+    assert sorted(p.name for p in folder.iterdir()) == ["fits.npz", "summary.json"]
     (folder / "notes.txt").write_text("mine")
     with pytest.raises(BundleBodyError, match="notes.txt"):
         write_fit(folder, small_fit, anny32)

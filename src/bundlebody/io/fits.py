@@ -46,7 +46,11 @@ FORMAT = "bundlebody-fits"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 FIT_FILES = {"fits.npz", "summary.json"}
-"""What :func:`write_fit` puts in its folder (and all that folder may hold)."""
+"""What :func:`write_fit` puts in its folder."""
+FIT_FOLDER_NAMES = FIT_FILES | {"demo.png", "report.html", "fits.view.html", "fits.report.html", "fits.bvh", "fits.gltf", "fits.glb",
+                                "fits.csv", "fits.export.npz", "fits.smpl.npz"}  # fmt: skip
+"""What a :func:`write_fit` folder may hold when it is written again: the fit, and the default outputs of
+``demo --mocap``, ``export``, ``view`` and ``report`` made from it (replaced with it: they describe the old fit)."""
 REQUIRED_KEYS = ("format", "format_version", "keypoints3d", "keypoints3d_init", "keypoints2d", "keypoint_names",
                  "shape", "pose", "camera", "E_norm")  # fmt: skip
 
@@ -163,14 +167,15 @@ def write_fit(directory: Path, fit, body, fps: float | None = None, extra_summar
     All or nothing: both are serialised first, written into a hidden sibling folder and swapped into place
     (:class:`bundlebody.io.atomic.ResultFolder`): a reader sees the old pair or the new pair, never one of
     each, and a second run into the same folder fails with a one-line error while the first holds it. The
-    folder may hold only these two files (anything else is refused, never deleted).
+    folder may hold only these two files and what bundlebody derives from them by default
+    (``FIT_FOLDER_NAMES``, replaced with them); anything else is refused, never deleted.
     """
     directory = Path(directory)
     try:
         arrays, text = fit_files(fit, body, fps, extra_summary, observed, first_frame)
     except ValueError as error:
         raise BundleBodyError(f"the fit's summary cannot be written ({error}); nothing was written", where=str(directory)) from None
-    with ResultFolder(directory, FIT_FILES) as staging:
+    with ResultFolder(directory, FIT_FOLDER_NAMES) as staging:
         write_fit_files(staging, arrays, text)
     return directory / "fits.npz", directory / "summary.json"
 
