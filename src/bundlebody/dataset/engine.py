@@ -100,9 +100,11 @@ def _start_ray(workers: int | None, address: str | None):
         if address:
             ray.init(address=address, **options)
         else:
-            # Ray turns token authentication on for a local cluster and says so on stderr (through the
-            # progress bar); asking for it explicitly keeps it on without the notice.
-            os.environ.setdefault("RAY_AUTH_MODE", "token")
+            # Ray turns token authentication on for a local cluster and says so as a warning (through the
+            # progress bar): keep it on, without the notice.
+            import logging
+
+            logging.getLogger("ray._private.authentication.authentication_token_setup").setLevel(logging.ERROR)
             ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
     except (ConnectionError, ValueError, RuntimeError) as error:
         raise BundleBodyError(f"cannot start or reach Ray: {error}", where=f"--address {address}" if address else "ray") from None
