@@ -85,3 +85,26 @@ def test_held_out_frames_score_better(anny32, shared_data, name):
     assert real < rand - 50.0, (real, rand)
     assert real < back - 20.0, (real, back)
     assert np.isfinite(real)
+
+
+def test_supported_fit_puts_no_component_on_a_handful_of_frames():
+    """Two clusters of 1000 frames and 10 far-out frames, 3 components: k-means++ seeds the far-out frames
+    and plain EM keeps a component of weight 0.005 on them (what the rt2 corpus gave: 3 and 16 frames);
+    the split move moves that component onto the data."""
+    from bundlebody.prior.fit import fit_supported_mixture
+    from bundlebody.prior.gmm import fit_gaussian_mixture
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.cat([
+        0.1 * torch.randn(1000, 6, generator=g, dtype=torch.float64) + 1.0,
+        0.1 * torch.randn(1000, 6, generator=g, dtype=torch.float64) - 1.0,
+        0.05 * torch.randn(10, 6, generator=g, dtype=torch.float64) + 8.0,
+    ])  # fmt: skip
+    plain = fit_gaussian_mixture(x, components=3, seed=0, regularisation=1e-4)
+    assert plain.log_weights.exp().min() < 0.01  # the failure this guards against
+    mix = fit_supported_mixture(x, 3, 0, 1e-4, min_weight=0.02, min_frames=50)
+    w = mix.log_weights.exp()
+    assert w.min() >= 0.02 and (w * len(x)).min() >= 50
+    assert float(w.sum()) == pytest.approx(1.0, abs=1e-12)
+    one = fit_gaussian_mixture(x, components=1, iterations=1, regularisation=1e-4)
+    assert mix.negative_log_likelihood(x).mean() < one.negative_log_likelihood(x).mean() - 1.0

@@ -37,11 +37,12 @@ from bundlebody.errors import BundleBodyError
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import CORE15_STD17, Retargeted, retarget
 from bundlebody.prior.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.prior.health import MIN_FRAMES, MIN_WEIGHT, PriorHealth, prior_health, single_gaussian
 
 log = logging.getLogger(__name__)
 
-RETARGET_VERSION = "rt1"
-"""Part of every cache key: bump it when retargeting changes."""
+RETARGET_VERSION = "rt2"
+"""Part of every cache key: bump it when retargeting changes (rt2: canonical rotation vectors, norm <= pi)."""
 
 SEED = 0
 COMPONENTS = 8
@@ -180,6 +181,72 @@ def free_bones(
     return GaussianMixture(mix.log_weights, means, Lp, bones=mix.bones, provenance=mix.provenance)
 
 
+def fit_supported_mixture(
+    x: torch.Tensor,
+    components: int = COMPONENTS,
+    seed: int = SEED,
+    regularisation: float = COVARIANCE_REGULARISATION,
+    min_weight: float = MIN_WEIGHT,
+    min_frames: float = MIN_FRAMES,
+    iterations: int = 200,
+    max_splits: int = 20,
+    bones: tuple[str, ...] = (),
+) -> GaussianMixture:
+    """EM (``fit_gaussian_mixture``), then, while a component carries too little support (weight under
+    ``min_weight`` or under ``min_frames`` frames), that component is replaced by a split of the
+    best-supported one (both halves at its mean +- one standard deviation along its widest axis, half its
+    weight each, its covariance) and EM continues from there (the split move of split-and-merge EM,
+    Ueda et al. 2000). k-means++ seeding favours far-out frames, and EM keeps a narrow component on a
+    handful of them (issue 18: the rt2 corpus gave components on 3 and 16 frames); the splits put those
+    components where the data are. At most ``max_splits`` splits; the result may still lack support
+    (the caller's health check says so).
+    """
+    x = x.double()
+    N, D = x.shape
+    floor = max(min_weight, min_frames / N)
+    mix = fit_gaussian_mixture(x, components=components, iterations=iterations, seed=seed, regularisation=regularisation)
+    for _ in range(max_splits):
+        w = mix.log_weights.exp()
+        weak = torch.nonzero(w < floor).flatten()
+        if weak.numel() == 0:
+            break
+        L = mix.precision_cholesky
+        covs = torch.linalg.inv(L @ L.transpose(-1, -2))
+        means, log_w = mix.means.clone(), mix.log_weights.clone()
+        dead = int(weak[torch.argmin(w[weak])])
+        strong = int(torch.argmax(torch.where(w >= floor, w, torch.zeros_like(w))))
+        values, vectors = torch.linalg.eigh(covs[strong])
+        step = values[-1].clamp_min(0).sqrt() * vectors[:, -1]
+        means[dead], means[strong] = means[strong] + step, means[strong] - step
+        covs[dead] = covs[strong]
+        log_w[dead] = log_w[strong] = (0.5 * w[strong]).log()
+        mix = _em(x, log_w, means, covs, iterations, regularisation)
+    return GaussianMixture(mix.log_weights, mix.means, mix.precision_cholesky, bones=bones)
+
+
+def _em(x: torch.Tensor, log_w: torch.Tensor, means: torch.Tensor, covs: torch.Tensor, iterations: int,
+        regularisation: float) -> GaussianMixture:  # fmt: skip
+    """Full-covariance EM from the given parameters (``fit_gaussian_mixture``'s updates and stop rule)."""
+    N, D = x.shape
+    eye = torch.eye(D, dtype=x.dtype)
+    previous = math.inf
+    for _ in range(iterations):
+        mix = GaussianMixture(log_w, means, torch.linalg.cholesky(torch.linalg.inv(covs)))
+        logc = mix._log_components(x)
+        nll = -torch.logsumexp(logc, -1).mean().item()
+        gamma = torch.softmax(logc, -1)
+        nk = gamma.sum(0) + 1e-10
+        log_w = (nk / N).log()
+        means = (gamma.T @ x) / nk[:, None]
+        diff = x[:, None, :] - means[None]
+        covs = torch.einsum("ng,ngd,nge->gde", gamma, diff, diff) / nk[:, None, None] + regularisation * eye
+        if abs(previous - nll) < 1e-8 * max(1.0, abs(nll)):
+            break
+        previous = nll
+    Lp = torch.linalg.cholesky(torch.linalg.inv(covs))
+    return GaussianMixture(log_w - torch.logsumexp(log_w, 0), means, Lp)
+
+
 def knee_flexion_sign(body) -> float:
     """+1 if a positive rotation about model +X of ``lowerleg01.L`` bends Anny's knee the natural way
     (the ankle swings behind the knee, i.e. away from the camera: +z), else -1 (found from the rig)."""
@@ -248,6 +315,7 @@ def provenance_text(
     held: Sequence[tuple[SequenceEntry, Retargeted]],
     frames_used: int,
     check: dict[str, float],
+    health: PriorHealth | None = None,
 ) -> str:
     lines = [
         title,
@@ -290,6 +358,12 @@ def provenance_text(
             lines.append(f"    {e.file} {int(r.valid.sum())}/{r.num_frames}")
     lines.append("")
     lines.append("Check (mean NLL, lower = more plausible): " + ", ".join(f"{k} {v:.1f}" for k, v in check.items()))
+    if health is not None:
+        lines.append(
+            "Health (bundlebody.prior.health: weight >= 2% and >= 50 frames per component, means within one turn, "
+            "covariance eigenvalues <= pi^2, held-out NLL not worse than one Gaussian fitted to the same frames):"
+        )
+        lines.append("  " + health.summary())
     return "\n".join(lines) + "\n"
 
 
@@ -299,10 +373,14 @@ def build_priors(
     body=None,
     use_cache: bool = True,
     progress: bool = True,
+    allow_unhealthy: bool = False,
 ) -> dict:
     """Retarget, fit and write ``pose_prior_cmu.npz`` and ``pose_prior_cmu_hdm05.npz`` (+ ``.txt``).
 
-    Returns a summary: per-source residuals, frame counts and the NLL checks of both priors.
+    Each prior is checked by :func:`bundlebody.prior.health.prior_health` (support, range, spread, and the
+    held-out split against one Gaussian fitted to the same training frames); the result is written into
+    its provenance, and an unhealthy prior is not written (a BundleBodyError) unless ``allow_unhealthy``.
+    Returns a summary: per-source residuals, frame counts, the NLL checks and the health of both priors.
     """
     from bundlebody.body.anny import AnnyBody
 
@@ -334,18 +412,23 @@ def build_priors(
         train = [(e, r) for e, r in results if e.source in sources and not is_held_out(e)]
         held = [(e, r) for e, r in results if e.source in sources and is_held_out(e)]
         x = torch.from_numpy(np.concatenate([pose_vectors(r) for _, r in train]))
-        mix = fit_gaussian_mixture(
-            x, components=COMPONENTS, seed=SEED, regularisation=COVARIANCE_REGULARISATION, bones=bones
-        )
+        mix = fit_supported_mixture(x, COMPONENTS, SEED, COVARIANCE_REGULARISATION, bones=bones)
         mix = free_bones(mix)
         xh = torch.from_numpy(np.concatenate([pose_vectors(r) for _, r in held]))
         check = prior_check(mix, xh, body)
-        text = provenance_text(title, licence, train, held, len(x), check)
+        one = free_bones(single_gaussian(x, COVARIANCE_REGULARISATION, bones))  # the same head treatment
+        health = prior_health(mix, len(x), xh, one)
+        if progress:
+            print(f"{stem}: {health.summary()}", flush=True)
+        if not health.healthy and not allow_unhealthy:
+            raise BundleBodyError(f"the fitted prior is not healthy, not written: {health.summary()}", where=stem)
+        text = provenance_text(title, licence, train, held, len(x), check, health)
         mix = GaussianMixture(mix.log_weights, mix.means, mix.precision_cholesky, bones=bones, provenance=text)
         out_dir.mkdir(parents=True, exist_ok=True)
         mix.save(out_dir / f"{stem}.npz")
         (out_dir / f"{stem}.txt").write_text(text)
-        summary["priors"][stem] = {"train_frames": len(x), "held_out_frames": len(xh), "nll": check}
+        summary["priors"][stem] = {"train_frames": len(x), "held_out_frames": len(xh), "nll": check,
+                                   "health": health.summary(), "healthy": health.healthy}  # fmt: skip
         if progress:
             print(f"{stem}: {len(x)} training frames, {len(xh)} held-out; mean NLL {check}", flush=True)
     return summary

@@ -5,7 +5,7 @@ Huber curvature from IRLS weights until steps stop paying (then exact curvature)
 equations assembled per frame and per neighbouring pair, one O(T) block-tridiagonal solve with a Schur
 complement on the shape, and steps accepted only when the true energy decreases (Nielsen's damping rule).
 The gradient is always exact, so the fixed point is the energy's true minimum. Rotation vectors are kept
-within one turn where that costs no energy (``canonical_chart``).
+within one turn (``canonical_chart``).
 
 Unknowns per frame ``z_t = [pose (3B), camera (3)]``, camera in reference pixels; plus the clip's shape.
 """
@@ -369,25 +369,19 @@ def _apply_step(problem: Problem, params: BodyParams, dz: torch.Tensor, db: torc
 
 
 def canonical_chart(problem: Problem, pose: torch.Tensor) -> torch.Tensor:
-    """``pose (T, B, 3)`` with rotation vectors past pi moved to the same rotation's vector within pi,
-    wherever that does not raise the energy.
+    """``pose (T, B, 3)`` with every rotation vector past pi moved to the same rotation's vector within pi.
 
-    A whole turn changes no keypoint, so only E_J (a mixture over the non-root vectors) can tell the
-    two apart: the root is always wrapped, and a frame's other bones are wrapped when the prior scores
-    the wrapped frame at least as well. Without this, unobservable twists (clavicle against shoulder, a
-    forearm about its own axis) drift to many turns, where the rotation vector's Jacobian is nearly
-    singular, and LM crawls there for tens of iterations (the solver benchmark at T = 250).
+    A whole turn changes no keypoint, so only E_J could tell the two apart; the shipped priors are fitted
+    on canonical vectors (retarget version rt2, ``bundlebody.prior.health`` checks that every component's
+    mean lies within one turn), so the wrapped vector is the one the prior means, and every bone is wrapped
+    unconditionally. (Until issue 18 the non-root bones were wrapped only where that prior, fitted on
+    vectors many turns out, scored the wrapped frame at least as well.) Without this, unobservable twists
+    (clavicle against shoulder, a forearm about its own axis) drift to many turns, where the rotation
+    vector's Jacobian is nearly singular, and LM crawls there for tens of iterations (the solver benchmark
+    at T = 250). ``problem`` is unused; it stays in the signature for callers.
     """
-    wrapped = wrap_rotvec(pose)
-    if torch.equal(wrapped, pose):
-        return pose
-    out = wrapped.clone()
-    prior = problem.prior if problem.weights.use_prior else None
-    if prior is not None:
-        T = pose.shape[0]
-        better = prior.negative_log_likelihood(wrapped[:, 1:].reshape(T, -1)) <= prior.negative_log_likelihood(pose[:, 1:].reshape(T, -1))
-        out[:, 1:] = torch.where(better[:, None, None], wrapped[:, 1:], pose[:, 1:])
-    return out
+    del problem
+    return wrap_rotvec(pose)
 
 
 def solve_lm(
