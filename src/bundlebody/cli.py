@@ -136,7 +136,8 @@ def doctor() -> None:
     from bundlebody.init.lifter import default_lifter_path
 
     lifter = default_lifter_path()
-    typer.echo(f"[ok] lifter {lifter.name} ({lifter.stat().st_size / 1e6:.1f} MB)" if lifter.exists() else f"[missing] lifter {lifter}: bundlebody init train")
+    typer.echo(f"[ok] lifter in use: {lifter} ({lifter.stat().st_size / 1e6:.1f} MB; {_lifter_origin(lifter)}; fit/benchmark --lifter PATH picks another)"
+               if lifter.exists() else f"[missing] lifter {lifter}: bundlebody init train")  # fmt: skip
     from bundlebody.video.models import blazepose_models_ready, models_dir
 
     if blazepose_models_ready():
@@ -170,6 +171,7 @@ def fit(
     backend: Optional[str] = typer.Option(None, "--backend", help="Video input: the 2D detector, blazepose (default) | yolo (opt-in extra, AGPL-3.0 weights)."),
     focal: Optional[str] = typer.Option(None, "--focal", help="Camera: auto (perspective, focal length = the image's longest side; default for videos) | none (weak perspective, as the paper; default for keypoint files) | a focal length in px."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
+    lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt to initialise with (default: the shipped one; see `bundlebody init train`)."),
 ) -> None:
     """Fit the body model over a whole clip: a video (every tracked person) or one person's 2D keypoints
     (the highest-scoring person per frame)."""
@@ -178,13 +180,15 @@ def fit(
 
         _check_max_iters(max_iters)
         _check_out_dir(out)
+        _check_lifter(lifter, init)
         if is_video(input):
             backend = _video_backend(backend, detections)
-            _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend, focal or "auto")
+            _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend, focal or "auto",
+                       lifter=lifter)  # fmt: skip
         else:
             if backend is not None:
                 raise BundleBodyError("--backend picks the detector for a video; this input is keypoints already", where="--backend")
-            _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet, focal or "none")
+            _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet, focal or "none", lifter=lifter)
     except BundleBodyError as error:
         _fail(error)
     except OSError as error:  # e.g. the output folder became unwritable during the run
@@ -251,7 +255,8 @@ def _video_backend(backend: str | None, detections: Path | None) -> str:
     return backend
 
 
-def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose", focal="auto") -> None:
+def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose", focal="auto",
+               lifter=None) -> None:
     from dataclasses import replace
 
     from tqdm import tqdm
@@ -285,7 +290,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar.update(done - bar.n)
 
     summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
-                        status=status, max_frames=max_frames, focal=focal)  # fmt: skip
+                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter))  # fmt: skip
     for bar in bars.values():
         bar.close()
     if not quiet:
@@ -293,7 +298,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
                    f"{out / 'overlay.mp4'}, {out / 'contact_sheet.png'}")  # fmt: skip
 
 
-def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet, focal="none") -> None:
+def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet, focal="none", lifter=None) -> None:
     from dataclasses import replace
 
     import torch
@@ -319,7 +324,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
     prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
-    start = _initialisation(init, body, keypoints)
+    start = _initialisation(init, body, keypoints, lifter)
     bar = None if quiet else tqdm(total=solver_config.max_iterations, desc=f"{solver} iterations", unit="it", leave=False)
 
     def progress(record) -> None:
@@ -366,7 +371,40 @@ def _image_size(sequence, keypoints, input, quiet) -> tuple[float, float]:
     return size
 
 
-def _initialisation(init: str, body, keypoints):
+def _lifter_origin(path: Path) -> str:
+    """The first line of a lifter's provenance that says what it was trained on (its .txt next to it)."""
+    txt = Path(path).with_suffix(".txt")
+    try:
+        lines = txt.read_text().splitlines()
+    except OSError:
+        return "no provenance file"
+    picked = [line for line in lines if line.startswith("Pseudo-labels:")] or [line for line in lines if line.startswith("Training:")]
+    return picked[0][:140] if picked else "provenance " + txt.name
+
+
+def _check_lifter(lifter: Path | None, init: str = "lifter") -> None:
+    """``--lifter PATH``: the file must load (checked before any work), and only with ``--init lifter``."""
+    if lifter is None:
+        return
+    if init != "lifter":
+        raise BundleBodyError(f"--lifter picks the lifter, but --init is {init!r}", where="--lifter")
+    from bundlebody.init.lifter import load_lifter
+
+    load_lifter(lifter)
+
+
+def _lifter_init(lifter: Path | None):
+    """The initialiser for ``--lifter PATH`` (None: the default, the shipped lifter)."""
+    if lifter is None:
+        return None
+    import functools
+
+    from bundlebody.init.lifter import lifter_initialisation
+
+    return functools.partial(lifter_initialisation, path=lifter)
+
+
+def _initialisation(init: str, body, keypoints, lifter: Path | None = None):
     from bundlebody.fitting import rest_initialisation
 
     if init == "rest":
@@ -376,7 +414,7 @@ def _initialisation(init: str, body, keypoints):
     if init == "lifter":
         from bundlebody.init.lifter import lifter_initialisation
 
-        return lifter_initialisation(body, keypoints)
+        return lifter_initialisation(body, keypoints, path=lifter)
     raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
 
 
@@ -685,15 +723,21 @@ def benchmark_mocap(
     config: Optional[Path] = typer.Option(None, help="TOML file with \\[energy] overrides of the preset (as fit --config)."),
     focal: str = typer.Option("none", "--focal", help="Fit with: none (weak perspective) | auto (perspective, focal = the 1280 px image side) | PX."),
     quiet: bool = typer.Option(False, "--quiet"),
+    lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt for --init lifter (default: the shipped one)."),
+    write_observations: Optional[Path] = typer.Option(None, "--write-observations", help="Also write each sequence's 2D observations (what is fitted) to DIR/<name>.json (keypoints with image size and fps; `dataset build` reads them)."),
 ) -> None:
     """Run init / E_R / E_R+E_P / E_R+E_P+E_T on each sequence; print a table like the paper's and write JSON."""
     try:
-        _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset, max_frames, init, quiet, config, focal)
+        if write_observations is not None:
+            _check_out_dir(write_observations, "--write-observations")
+        _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset, max_frames, init, quiet, config, focal,
+                         lifter=lifter, write_observations=write_observations)  # fmt: skip
     except BundleBodyError as error:
         _fail(error)
 
 
-def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name, max_frames, init, quiet, config=None, focal="none") -> None:
+def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name, max_frames, init, quiet, config=None, focal="none",
+                     lifter=None, write_observations=None) -> None:
     from tqdm import tqdm
 
     from bundlebody.config import SolverConfig, load_settings, preset, settings_dict
@@ -716,8 +760,11 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     focal_px = _focal_px(focal, IMAGE_SIZE)
     body = load_body(quiet)
     prior = _default_prior(body, quiet)
+    _check_lifter(lifter, init)
     if init == "lifter":
         from bundlebody.init.lifter import lifter_initialisation as initialise
+
+        initialise = _lifter_init(lifter) or initialise
     elif init == "rest":
         from bundlebody.fitting import rest_initialisation as initialise
     else:
@@ -725,13 +772,17 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     sequences = []
     for f in tqdm(files, desc="sequences", disable=quiet):
         clip = make_benchmark_clip(body, f, observation, fps, seed, max_frames=max_frames)
+        if write_observations is not None:
+            from bundlebody.eval.mocap_benchmark import write_observations as write_clip_observations
+
+            write_clip_observations(clip, write_observations)
         result, _ = run_rows(body, clip, initialise, prior, chosen, weights, focal_px=focal_px)
         sequences.append({"path": str(f), "frames": int(clip.observations.shape[0]),
                           "retarget_residual_mm": clip.retarget_residual_mm, "rows": result})  # fmt: skip
     averaged = average_rows([s["rows"] for s in sequences])
     report = {
         "rows": averaged, "sequences": sequences, "observation": observation, "fps": fps, "seed": seed,
-        "preset": preset_name, "init": init, "version": __version__, "focal_px": focal_px,
+        "preset": preset_name, "init": init, "version": __version__, "focal_px": focal_px, "lifter": str(lifter) if lifter else "shipped",
         "settings": settings_dict(weights, SolverConfig()),
     }  # fmt: skip
     camera = "weak perspective" if focal_px is None else f"perspective f={focal_px:g} px"

@@ -86,9 +86,18 @@ def init_train(
     batch: Optional[int] = typer.Option(None, "--batch", help="Samples per step."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the network and the data order."),
     threads: int = typer.Option(1, "--threads", min=1, max=2, help="torch threads (1 or 2)."),
+    pseudo_labels: Optional[list[Path]] = typer.Option(None, "--pseudo-labels", help="A dataset from `bundlebody dataset build` to fine-tune on (repeat for several): its selected inlier frames, detections as input, bundle-adjusted 3D as target."),
+    pseudo_fraction: float = typer.Option(1.0, "--pseudo-fraction", help="Use this fraction of the pseudo-labelled frames (seeded)."),
+    pseudo_loss: str = typer.Option("pa", "--pseudo-loss", help="pa (Procrustes-aligned 3D only + 2D, the paper's Table 4) | full (also root-centred 3D)."),
+    no_selection: bool = typer.Option(False, "--no-selection", help="Every stored frame of every track, not just selected inlier frames (needs a dataset built with --keep-rejected)."),
+    init_from: Optional[Path] = typer.Option(None, "--init-from", help="Lifter to start from (default with --pseudo-labels: the shipped one; fine-tuning)."),
 ) -> None:
-    """Train the lifter on retargeted mocap seen by virtual cameras, evaluate it on the held-out split, write lifter.pt."""
+    """Train the lifter on retargeted mocap seen by virtual cameras, evaluate it on the held-out split, write lifter.pt.
+    With --pseudo-labels: fine-tune a lifter on the data engine's bundle-adjusted frames (weak supervision)."""
     _threads(threads)
+    if pseudo_labels or init_from is not None:
+        _init_finetune(mocap, out, steps, batch, seed, threads, pseudo_labels or [], pseudo_fraction, pseudo_loss, no_selection, init_from)
+        return
     from dataclasses import replace
 
     from bundlebody.init.train import TrainConfig, train_lifter
@@ -102,6 +111,36 @@ def init_train(
         summary = train_lifter(_mocap(mocap), out, cfg, progress=lambda m: typer.echo(m), command=command)
     except BundleBodyError as error:
         _fail(error)
+    typer.echo(json.dumps(summary, indent=1))
+
+
+def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, loss, no_selection, init_from) -> None:
+    """``init train --pseudo-labels``: fine-tuning on pseudo-labels (``bundlebody.init.train.finetune_lifter``)."""
+    from dataclasses import replace
+
+    from bundlebody.init.pseudo_labels import read_pseudo_labels
+    from bundlebody.init.train import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
+
+    try:
+        if not datasets:
+            raise BundleBodyError("--init-from fine-tunes on pseudo-labels: give --pseudo-labels DATASET", where="--init-from")
+        if loss not in ("pa", "full"):
+            raise BundleBodyError(f"must be pa or full, got {loss!r}", where="--pseudo-loss")
+        if out.resolve() == (PACKAGE_DATA / "lifter.pt").resolve():
+            raise BundleBodyError("fine-tuning does not overwrite the shipped lifter; give --out PATH", where="--out")
+        cfg = replace(TrainConfig(threads=threads), **FINETUNE_CONFIG)
+        changes = {k: v for k, v in (("steps", steps), ("batch", batch), ("seed", seed)) if v is not None}
+        cfg = replace(cfg, **changes)
+        labels = read_pseudo_labels(datasets, selection=not no_selection, fraction=fraction, seed=cfg.seed)
+        flags = "".join(f" --pseudo-labels {d}" for d in datasets) + (f" --pseudo-fraction {fraction:g}" if fraction != 1.0 else "")
+        flags += (f" --pseudo-loss {loss}" if loss != "pa" else "") + (" --no-selection" if no_selection else "")
+        flags += (f" --init-from {init_from}" if init_from else "") + "".join(f" --{k} {v}" for k, v in changes.items())
+        command = f"bundlebody init train{flags} --out {out}"
+        summary = finetune_lifter(_mocap(mocap), out, labels, cfg, PseudoConfig(loss=loss), init_from, progress=lambda m: typer.echo(m),
+                                  command=command)  # fmt: skip
+    except BundleBodyError as error:
+        _fail(error)
+    summary.pop("history", None)
     typer.echo(json.dumps(summary, indent=1))
 
 

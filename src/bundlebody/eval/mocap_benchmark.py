@@ -222,6 +222,31 @@ def average_rows(per_sequence: Sequence[dict[str, dict]]) -> dict[str, dict]:
     return out
 
 
+def observation_sequence(clip: BenchmarkClip):
+    """The clip's 2D observations (the detections the benchmark fits) as a one-person ``KeypointSequence``
+    with its image size and frame rate; frames where every keypoint was dropped have nobody."""
+    from bundlebody.io.keypoints import KeypointSequence
+
+    obs = np.asarray(clip.observations, dtype=np.float64)
+    seen = obs[..., 2] > 0
+    people = seen.any(1).astype(np.int64)
+    scores = np.where(seen, obs[..., 2], 0.0).sum(1) / np.maximum(seen.sum(1), 1)
+    kp = np.where(people[:, None, None] > 0, obs, 0.0)
+    size = np.array([int(round(clip.image_size[0])), int(round(clip.image_size[1]))], np.int64)
+    return KeypointSequence(kp[:, None], scores[:, None] * people[:, None], people, image_size=size, fps=float(clip.fps), source=clip.path)
+
+
+def write_observations(clip: BenchmarkClip, folder: Path) -> Path:
+    """Write ``folder/<clip name>.json``: bundlebody's keypoint JSON (a COCO-17 person per frame, with
+    ``image_size`` and ``fps``, which a COCO results list has no place for), read by ``fit`` and
+    ``dataset build`` like any keypoint file. The 3D truth is not written: an unlabelled pool."""
+    from bundlebody.io.keypoints import write_keypoints_json
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    return write_keypoints_json(folder / f"{clip.name}.json", observation_sequence(clip))
+
+
 def expand_paths(paths: Sequence[Path]) -> list[Path]:
     """Files as given, folders expanded to their ``*.npz`` files (sorted)."""
     out: list[Path] = []
@@ -230,4 +255,5 @@ def expand_paths(paths: Sequence[Path]) -> list[Path]:
     return out
 
 
-__all__ = ["ROWS", "BenchmarkClip", "make_benchmark_clip", "run_rows", "average_rows", "expand_paths"]
+__all__ = ["ROWS", "BenchmarkClip", "make_benchmark_clip", "run_rows", "average_rows", "expand_paths", "observation_sequence",
+           "write_observations"]  # fmt: skip

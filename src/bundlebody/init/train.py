@@ -816,3 +816,249 @@ def train_lifter(
             m = v.mean("lifter")
             progress(f"{k}: lifter MPJPE {m['mpjpe']:.1f} mm, PA-MPJPE {m['pa_mpjpe']:.1f} mm ({v.frames} frames)")
     return summary
+
+
+# ------------------------------------------------------------------------- pseudo-labels (issue 13)
+# Weak supervision (the paper's section 5 and Tables 2 / 4): fine-tune a trained lifter on the data
+# engine's bundle-adjusted frames (``bundlebody.init.pseudo_labels``), with the mocap corpus replayed
+# under its own losses. On the pseudo-labels: the real detection is the input, the fit's COCO-17 3D
+# keypoints the target through a Procrustes-aligned loss only (``loss="pa"``: no absolute 3D, no joint
+# angles, no shape or camera targets), plus the 2D reprojection of the predicted keypoints onto the
+# detection (box units, keypoints with confidence > 0). ``loss="full"`` adds the root-centred 3D L1.
+@dataclass(frozen=True)
+class PseudoConfig:
+    """How the pseudo-labels enter fine-tuning (written into the provenance)."""
+
+    loss: str = "pa"  # pa | full
+    batch: int = 256  # pseudo-labelled samples per step (next to cfg.batch mocap samples)
+    w_pa: float = 1.0
+    w_full: float = 1.0  # only with loss="full"
+    w_2d: float = 1.0
+    mirror: float = 0.5  # probability that a pseudo sample is used mirrored
+
+
+FINETUNE_CONFIG = dict(steps=800, batch=256, lr=2e-4, lr_final=1e-5, warmup=50)
+"""``TrainConfig`` changes for fine-tuning (``bundlebody init train --pseudo-labels`` defaults)."""
+FINETUNE_SETTINGS: dict[str, tuple[float, int]] | None = None
+"""Mocap replay during fine-tuning samples the corpus as the prior does (cmu_daz_retargeted: the first
+150 frames at 10 fps, retargeted once by ``bundlebody prior fit`` and cached) rather than the full-length
+training settings (``TRAIN_SETTINGS``), so fine-tuning needs no long retargeting pass."""
+
+
+@dataclass
+class PseudoData:
+    """Pseudo-labelled frames ready for batches (float32): features ``(N, 17, 3)``, usable ``(N,)``,
+    target ``(N, 17, 3)`` (COCO-17, m), anchor ``(N,)`` (index into the extended anchors)."""
+
+    features: torch.Tensor
+    usable: torch.Tensor
+    target: torch.Tensor
+    anchor: torch.Tensor
+
+
+def extend_anchors(a: Anchors, b: Anchors) -> Anchors:
+    """The anchors of ``a`` followed by those of ``b`` (same rig layout)."""
+    cat = lambda x, y: torch.cat([x, y])  # noqa: E731
+    return Anchors(cat(a.shapes, b.shapes), cat(a.heads, b.heads), cat(a.d_heads, b.d_heads), cat(a.offsets, b.offsets),
+                   cat(a.d_offsets, b.d_offsets), a.weights, a.parents, a.model_to_camera)  # fmt: skip
+
+
+def prepare_pseudo_data(body, labels, data: TrainData) -> tuple[PseudoData, TrainData]:
+    """Box-normalise the detections, and add one shape anchor per pseudo-labelled track (its fitted shape)
+    to ``data.anchors`` (returned as a new TrainData)."""
+    track_shapes = np.zeros((len(labels.tracks), labels.shape.shape[1]), np.float64)
+    track_shapes[labels.track] = labels.shape
+    extra = build_anchors(body, torch.from_numpy(track_shapes))
+    offset = data.anchors.shapes.shape[0]
+    data = TrainData(data.rotations, data.own_anchor, extend_anchors(data.anchors, extra), data.sequences, data.source_frames)
+    norm = box_normalise(torch.from_numpy(labels.keypoints_2d).to(torch.float64))
+    pseudo = PseudoData(norm.features.to(torch.float32), norm.usable, torch.from_numpy(labels.keypoints_3d).to(torch.float32),
+                        torch.from_numpy(labels.track) + offset)  # fmt: skip
+    return pseudo, data
+
+
+def pseudo_losses(net: LifterNet, pseudo: PseudoData, idx: torch.Tensor, anchors: Anchors, pcfg: PseudoConfig, g: torch.Generator) -> dict[str, torch.Tensor]:
+    """The pseudo-label terms of one batch ``idx``: ``pa`` (m), ``2d`` (box), ``full`` (m, root-centred L1)."""
+    from bundlebody.init.lifter import flip_features
+    from bundlebody.init.pseudo_labels import pa_keypoint_loss
+
+    features, target = pseudo.features[idx], pseudo.target[idx]
+    mirror = torch.rand(idx.shape[0], generator=g) < pcfg.mirror
+    if bool(mirror.any()):
+        flip = list(COCO17_FLIP)
+        mirrored = target[:, flip] * torch.tensor([-1.0, 1.0, 1.0])
+        features = torch.where(mirror[:, None, None], flip_features(features), features)
+        target = torch.where(mirror[:, None, None], mirrored, target)
+    out = net(features)
+    w = pseudo.usable[idx].to(torch.float32)
+    denom = w.sum().clamp_min(1.0)
+    Xp = anchor_keypoints(anchors, pseudo.anchor[idx], out.rotations, out.shape)[:, :17]
+    lpa = pa_keypoint_loss(Xp, target)
+    seen = (features[..., 2] > 0).to(torch.float32)
+    x2 = torch.exp(out.log_scale)[:, None, None] * Xp[..., :2] + out.translation[:, None]
+    l2d = ((x2 - features[..., :2]).abs().sum(-1) * seen).sum(1) / (2 * seen.sum(1)).clamp_min(1.0)
+    lfull = (Xp - target).abs().mean((1, 2))
+    mean = lambda v: (v * w).sum() / denom  # noqa: E731
+    terms = {"pa": mean(lpa), "2d": mean(l2d), "full": mean(lfull)}
+    terms["total"] = pcfg.w_pa * terms["pa"] + pcfg.w_2d * terms["2d"] + (pcfg.w_full * terms["full"] if pcfg.loss == "full" else 0.0)
+    return terms
+
+
+def load_net(path: Path) -> LifterNet:
+    """The network of a lifter file, trainable (a copy; ``load_lifter``'s cache is left alone)."""
+    import copy
+
+    from bundlebody.init.lifter import load_lifter
+
+    net = copy.deepcopy(load_lifter(path).net)
+    net.train()
+    return net
+
+
+def finetune_network(
+    data: TrainData,
+    pseudo: PseudoData,
+    net: LifterNet,
+    cfg: TrainConfig,
+    pcfg: PseudoConfig,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[LifterNet, dict]:
+    """Fine-tune ``net``: every step ``cfg.batch`` synthesised mocap samples under ``losses`` plus
+    ``pcfg.batch`` pseudo-labelled frames under ``pseudo_losses`` (AdamW, warmup + cosine, fixed seeds)."""
+    if pcfg.loss not in ("pa", "full"):
+        raise BundleBodyError(f"must be pa or full, got {pcfg.loss!r}", where="--pseudo-loss")
+    torch.manual_seed(cfg.seed)
+    g = torch.Generator().manual_seed(cfg.seed)
+    net.train()
+    decay = [p for n, p in net.named_parameters() if p.ndim >= 2]
+    no_decay = [p for n, p in net.named_parameters() if p.ndim < 2]
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+    n, m = len(data.rotations), len(pseudo.features)
+    start = time.perf_counter()
+    history, running = [], {}
+    every = max(1, min(250, cfg.steps // 8))
+    for step in range(cfg.steps):
+        for group in opt.param_groups:
+            group["lr"] = _lr(step, cfg)
+        idx = torch.randint(n, (cfg.batch,), generator=g)
+        with torch.no_grad():
+            batch, _, _ = synthesise(data.rotations, data.own_anchor, data.anchors, idx, g, cfg)
+        terms = losses(net, batch, data.anchors, cfg)
+        pterms = pseudo_losses(net, pseudo, torch.randint(m, (pcfg.batch,), generator=g), data.anchors, pcfg, g)
+        total = terms["total"] + pterms["total"]
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+        opt.step()
+        record = {"total": total.item(), "3d": terms["3d"].item(), "2d": terms["2d"].item(), "pseudo_pa": pterms["pa"].item(),
+                  "pseudo_2d": pterms["2d"].item(), "pseudo_full": pterms["full"].item()}  # fmt: skip
+        for k, v in record.items():
+            running[k] = running.get(k, 0.0) + v
+        if (step + 1) % every == 0 or step + 1 == cfg.steps:
+            count = every if (step + 1) % every == 0 else (step + 1) % every
+            avg = {k: v / count for k, v in running.items()}
+            running = {}
+            elapsed = time.perf_counter() - start
+            history.append({"step": step + 1, "seconds": round(elapsed, 1), **{k: round(v, 5) for k, v in avg.items()}})
+            if progress is not None:
+                progress(
+                    f"[{elapsed:6.0f} s] step {step + 1}/{cfg.steps} lr {_lr(step, cfg):.2e} loss {avg['total']:.4f} (mocap 3d "
+                    f"{1000 * avg['3d']:.1f} mm, 2d {avg['2d']:.4f}; pseudo PA {1000 * avg['pseudo_pa']:.1f} mm, 2d {avg['pseudo_2d']:.4f}, "
+                    f"full {1000 * avg['pseudo_full']:.1f} mm)"
+                )
+    net.eval()
+    return net, {"seconds": time.perf_counter() - start, "history": history, "samples": cfg.steps * cfg.batch,
+                 "pseudo_samples": cfg.steps * pcfg.batch}  # fmt: skip
+
+
+def finetune_provenance(base: Path, base_text: str, cfg: TrainConfig, pcfg: PseudoConfig, labels, data: TrainData, info: dict,
+                        evals: dict[str, EvalResult], total_seconds: float, command: str) -> str:  # fmt: skip
+    """The ``.txt`` of a fine-tuned lifter: the pseudo-label datasets and their counts, the settings, the
+    held-out figures, then the base lifter's own provenance (indented)."""
+    L = [
+        "bundlebody lifter: per-frame COCO-17 2D keypoints -> Anny pose, shape and weak-perspective camera",
+        "",
+        f"Fine-tuned from {base} on the data engine's pseudo-labels (bundlebody init train --pseudo-labels).",
+        "Licence of this file: the base lifter's (below) and that of every dataset's inputs listed here.",
+        "",
+        f"Pseudo-labels: {len(labels)} frames of {len(labels.tracks)} tracks from {len(labels.counts)} dataset(s); loss "
+        + ("Procrustes-aligned COCO-17 3D (PA only: no absolute 3D, no joint angles)" if pcfg.loss == "pa" else "PA + root-centred 3D L1 (full)")
+        + " + 2D reprojection onto the detection (box units).",
+        *[f"  {line}" for line in labels.describe().splitlines()],
+        "Input: the detections (keypoints_2d); target: the bundle-adjusted keypoints_3d; each track's fitted shape is a rig",
+        f"anchor; mirrored with probability {pcfg.mirror:g}.",
+        "Mocap replay: bundlebody.prior.fit's corpus (the prior's sampling), the base training's synthesis and losses.",
+        "",
+        "Pseudo config: " + ", ".join(f"{k}={v}" for k, v in asdict(pcfg).items()),
+        "Config: " + ", ".join(f"{k}={v}" for k, v in asdict(cfg).items()),
+        f"Fine-tuning: {cfg.steps} steps x ({cfg.batch} mocap + {pcfg.batch} pseudo-labelled samples), {info['seconds'] / 60:.1f} min "
+        f"training, {total_seconds / 60:.1f} min in all, torch.set_num_threads({cfg.threads}).",
+        "",
+        f"Held-out evaluation (as the base's: 12 limb joints of std17 vs the raw mocap; {cfg.eval_cameras} cameras per sequence, seed {cfg.eval_seed}):",
+    ]
+    for label, res in evals.items():
+        mm = res.mean("lifter")
+        L.append(f"  {label} ({res.frames} frames): lifter MPJPE {mm['mpjpe']:6.1f}  PA-MPJPE {mm['pa_mpjpe']:6.1f}")
+    L += ["", f"Rebuild: {command}", "", "Curve: step, seconds, total, mocap 3d (m), mocap 2d, pseudo PA (m), pseudo 2d, pseudo full (m)"]
+    L += [f"  {h['step']} {h['seconds']} {h['total']} {h['3d']} {h['2d']} {h['pseudo_pa']} {h['pseudo_2d']} {h['pseudo_full']}" for h in info["history"]]
+    L += ["", "Base lifter's provenance:"] + [f"| {line}" for line in base_text.splitlines()]
+    return "\n".join(L) + "\n"
+
+
+def finetune_lifter(
+    mocap_dir: Path,
+    out: Path,
+    labels,
+    cfg: TrainConfig | None = None,
+    pcfg: PseudoConfig = PseudoConfig(),
+    init_from: Path | None = None,
+    body=None,
+    progress: Callable[[str], None] | None = print,
+    command: str = "bundlebody init train --pseudo-labels ...",
+    evaluate_held_out: bool = True,
+) -> dict:
+    """Fine-tune the lifter ``init_from`` (default: the shipped one) on ``labels``
+    (``pseudo_labels.PseudoLabels``) with the mocap corpus replayed; evaluate on the held-out split;
+    write ``out`` (+ ``.txt``). Returns a summary."""
+    from dataclasses import replace
+
+    from bundlebody.body.anny import AnnyBody
+    from bundlebody.init.lifter import default_lifter_path, load_lifter
+
+    t0 = time.perf_counter()
+    cfg = replace(TrainConfig(), **FINETUNE_CONFIG) if cfg is None else cfg
+    torch.set_num_threads(cfg.threads)
+    mocap_dir, out = Path(mocap_dir), Path(out)
+    base = default_lifter_path() if init_from is None else Path(init_from)
+    base_text = load_lifter(base).provenance
+    net = load_net(base)
+    body = AnnyBody(dtype=torch.float64) if body is None else body
+    train_seqs = load_corpus(body, mocap_dir, TRAIN_SOURCES, held_out=False, progress=progress, settings=FINETUNE_SETTINGS)
+    data = prepare_train_data(body, train_seqs, cfg)
+    pseudo, data = prepare_pseudo_data(body, labels, data)
+    if progress is not None:
+        progress(f"[{time.perf_counter() - t0:6.0f} s] {len(train_seqs)} mocap sequences ({len(data.rotations)} frames with mirrors), "
+                 f"{len(pseudo.features)} pseudo-labelled frames of {len(labels.tracks)} tracks; fine-tuning {cfg.steps} steps")  # fmt: skip
+    net, info = finetune_network(data, pseudo, net, cfg, pcfg, progress)
+    evals: dict[str, EvalResult] = {}
+    if evaluate_held_out:
+        held = load_corpus(body, mocap_dir, TRAIN_SOURCES, held_out=True, raw=True, progress=progress)
+        extra = load_corpus(body, mocap_dir, EXTRA_EVAL_SOURCES, held_out=True, raw=True, progress=progress)
+        lifter = Lifter(net)
+        evals["CMU held-out, noisy detections"] = evaluate(lifter, body, held, cfg)
+        if extra:
+            evals["HDM05 held-out (unseen dataset), noisy"] = evaluate(lifter, body, extra, cfg)
+    total = time.perf_counter() - t0
+    text = finetune_provenance(base, base_text, cfg, pcfg, labels, data, info, evals, total, command)
+    save_lifter(net, out, text)
+    out.with_suffix(".txt").write_text(text)
+    summary = {
+        "base": str(base), "pseudo_frames": len(labels), "pseudo_tracks": len(labels.tracks), "datasets": labels.counts,
+        "train_seconds": round(info["seconds"], 1), "total_seconds": round(total, 1), "history": info["history"],
+        "eval": {k: v.mean("lifter") for k, v in evals.items()},
+    }  # fmt: skip
+    if progress is not None:
+        for k, v in evals.items():
+            mm = v.mean("lifter")
+            progress(f"{k}: lifter MPJPE {mm['mpjpe']:.1f} mm, PA-MPJPE {mm['pa_mpjpe']:.1f} mm ({v.frames} frames)")
+    return summary
