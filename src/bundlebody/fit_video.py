@@ -167,7 +167,7 @@ def _check_camera(fit: Fit, number: int, first_frame: int) -> None:
     if bad.numel():
         frame = first_frame + int(bad[0])
         raise BundleBodyError(f"track {number}: the fitted camera scale is {float(s[bad[0]]):.3g} (not positive) at frame {frame}",
-                              where="fit VIDEO")  # fmt: skip
+                              where="fit")  # fmt: skip
 
 
 OUTPUT_NAMES = {"summary.json", "detections.npz", "overlay.mp4", "contact_sheet.png", "tracks", "report.html", "view.html"}
