@@ -105,6 +105,10 @@ def _start_ray(workers: int | None, address: str | None):
             import logging
 
             logging.getLogger("ray._private.authentication.authentication_token_setup").setLevel(logging.ERROR)
+            # Ray starts its workers at niceness 15, so any other job on the machine starves the build
+            # (measured: 0.3 frames/s beside two training runs on 2 cores, against 39 alone); the build is
+            # the job the user asked for. RAY_worker_niceness set by the user wins.
+            os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
     except (ConnectionError, ValueError, RuntimeError) as error:
         raise BundleBodyError(f"cannot start or reach Ray: {error}", where=f"--address {address}" if address else "ray") from None
