@@ -47,6 +47,11 @@ def _error(path) -> str:
         ('[energy]\nlambda_R = "0.5"\n', ["lambda_R", "'0.5'"]),
         ("[energy]\nlambda_R = " + "1" * 400 + "\n", ["lambda_R"]),
         ("[energy]\nlambda_R = " + "1" * 5000 + "\n", ["4300 digits"]),
+        # A hex literal has no digit limit in tomllib; its repr past 4300 digits raised ValueError (found by the long fuzz).
+        ("[solver]\nrelative_tolerance = 0x" + "9" * 5000 + "\n", ["relative_tolerance", "an integer of 20000 bits"]),
+        ("[energy]\nlambda_R = 0x" + "f" * 5000 + "\n", ["lambda_R", "bits"]),
+        ("[solver]\nthreads = 0x" + "f" * 5000 + "\n", ["threads", "bits"]),
+        ('[energy]\nreprojection = "' + "x" * 5000 + '"\n', ["reprojection", "..."]),
         ("preset = 3\n", ["preset", "3"]),
         ('preset = "coco"\n', ["preset", "coco"]),
     ],

@@ -23,6 +23,15 @@ def _real(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def _shown(value: Any) -> str:
+    """``repr(value)`` for an error message, short: a huge TOML integer (a hex literal has no digit limit in
+    tomllib, and ``repr`` of an int past 4300 digits raises) is described by its size; long text is cut."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"an integer of {value.bit_length()} bits"
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 def _finite(value: Any) -> bool:
     """A real number within float range (TOML integers may have any number of digits)."""
     try:
@@ -91,17 +100,17 @@ class EnergyWeights:
             value = getattr(self, f.name)
             if f.name == "reprojection":
                 if value not in ("huber", "hinge"):
-                    raise BundleBodyError(f"must be 'huber' or 'hinge', got {value!r}", where="reprojection")
+                    raise BundleBodyError(f"must be 'huber' or 'hinge', got {_shown(value)}", where="reprojection")
             elif f.name.startswith("use_") or f.name == "penalise_camera_scale":
                 if not isinstance(value, bool):
-                    raise BundleBodyError(f"must be true or false, got {value!r}", where=f.name)
+                    raise BundleBodyError(f"must be true or false, got {_shown(value)}", where=f.name)
             elif value is None and f.name in ("tau_R", "tau_I", "camera_translation_cap"):
                 continue  # None: that robust part is off
             elif f.name in _POSITIVE_WEIGHTS:
                 if not _finite(value) or value <= 0:
-                    raise BundleBodyError(f"must be a finite positive number, got {value!r}", where=f.name)
+                    raise BundleBodyError(f"must be a finite positive number, got {_shown(value)}", where=f.name)
             elif not _finite(value) or value < 0:
-                raise BundleBodyError(f"must be a finite non-negative number, got {value!r}", where=f.name)
+                raise BundleBodyError(f"must be a finite non-negative number, got {_shown(value)}", where=f.name)
 
     def with_terms(self, letters: str) -> "EnergyWeights":
         """The same weights with only the named terms on: any of ``R``, ``P``, ``T`` (comma-separated or not)."""
@@ -174,9 +183,9 @@ class SolverConfig:
             if f.name in ("max_iterations", "threads"):
                 most = 1024 if f.name == "threads" else 10**9
                 if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= most:
-                    raise BundleBodyError(f"must be an integer from 1 to {most:,}, got {value!r}", where=f.name)
+                    raise BundleBodyError(f"must be an integer from 1 to {most:,}, got {_shown(value)}", where=f.name)
             elif not _finite(value) or value < 0:
-                raise BundleBodyError(f"must be a finite non-negative number, got {value!r}", where=f.name)
+                raise BundleBodyError(f"must be a finite non-negative number, got {_shown(value)}", where=f.name)
 
 
 def preset(name: str) -> EnergyWeights:
