@@ -112,6 +112,14 @@ def test_huge_declared_prior_is_refused_before_reading(tmp_path, shipped):
     _error(path, "'precision_cholesky'", "at most 1024 components")
 
 
+@pytest.mark.parametrize("key", ["format_version", "means", "bones"])
+def test_empty_member_of_absurd_shape_is_refused(tmp_path, shipped, key):
+    """No data, so no size check catches it, but its repr walked every outer index: the 10-minute fuzz's
+    ``format_version`` of shape (10^8, 1000, 17, 0) took 24 GB before the message was built."""
+    path = _with(tmp_path, shipped, **{key: np.zeros((100_000_000, 1000, 17, 0), np.float32)})
+    _error(path, repr(key), "empty array of shape (100000000, 1000, 17, 0)")
+
+
 def test_not_an_npz_and_non_regular_files(tmp_path):
     text = tmp_path / "prior.npz"
     text.write_text("a text file\n" * 10)

@@ -105,6 +105,10 @@ def _zip_directory(path: Path, size: int) -> tuple[int, int]:
     return int(members), int(directory)
 
 
+MAX_EMPTY_OUTER = 2**20
+"""An empty member's non-zero dimensions may multiply to at most this (found by the reader fuzz)."""
+
+
 def _read_header(member, where: str, key: str) -> tuple[tuple, bool, np.dtype]:
     try:
         version = np.lib.format.read_magic(member)
@@ -120,6 +124,9 @@ def _read_header(member, where: str, key: str) -> tuple[tuple, bool, np.dtype]:
         raise BundleBodyError(f"{key!r} has a broken .npy header ({type(error).__name__})", where=where) from None
     if not isinstance(shape, tuple) or not all(isinstance(n, int) and n >= 0 for n in shape):
         raise BundleBodyError(f"{key!r} has a broken .npy header (shape {shape!r})", where=where)
+    if math.prod(n for n in shape if n) > MAX_EMPTY_OUTER and 0 in shape:
+        # No data, yet printing or iterating it walks every outer index: (10^8, 1000, 17, 0).tolist() took 24 GB.
+        raise BundleBodyError(f"{key!r} is an empty array of shape {shape}", where=where)
     if not isinstance(dtype, np.dtype) or dtype.hasobject:
         raise BundleBodyError(f"{key!r} holds Python objects; only numeric and text arrays are read", where=where)
     if dtype.fields is not None or dtype.subdtype is not None or dtype.kind not in "biufcUS" or dtype.itemsize == 0:

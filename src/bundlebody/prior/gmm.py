@@ -154,7 +154,8 @@ class GaussianMixture:
             version = data["format_version"]
             if version.shape != () or not np.isfinite(version) or version != FORMAT_VERSION:
                 raise BundleBodyError(
-                    f"unsupported 'format_version' {version.tolist()!r}; this bundlebody reads {FORMAT_VERSION}", where=where
+                    f"unsupported 'format_version' {version.tolist() if version.size == 1 else f'(an array of shape {version.shape})'!r}; "
+                    f"this bundlebody reads {FORMAT_VERSION}", where=where
                 )
         means = data["means"]
         if means.ndim != 2:

@@ -1,0 +1,437 @@
+"""Weak supervision (issue 13, the paper's Table 2): does the lifter get better when fine-tuned on the data
+engine's own pseudo-labels?
+
+1. **pool** -- an unlabelled pool the base lifter never trained on: every sequence of the HDM05 actors other
+   than the held-out ``dg`` (``bd``, ``bk``, ``mm``), seen by three seeded virtual cameras each with the
+   ``detector`` observation model (10 fps, <= 300 frames), written as keypoint JSON exactly as
+   ``bundlebody benchmark mocap PATHS --write-observations DIR`` writes them; their 3D is kept aside
+   (``truth.npz``), used only by the oracle row.
+2. **build** -- ``bundlebody dataset build OBS --out POOL --keep-rejected --min-track-frames 10`` (plus any ``--real`` dataset
+   built the same way from real clips).
+3. **train** -- ``bundlebody init train --pseudo-labels POOL ... --seed S --out L.pt`` for each row and seed
+   (two at a time, one thread each):
+   ``p10`` / ``p100`` (10% / 100% of the selected inlier frames; the paper's 300K vs 3M), ``nosel``
+   (every observed frame of every track, no E_norm / inlier selection), ``full`` (root-centred 3D loss as
+   well as PA), ``oracle`` (the same pool frames with their true 3D instead of the fit's: the ceiling),
+   ``round2`` (the pool re-fitted from the ``p100`` seed-0 lifter, relabelled, fine-tuned again from the
+   base; ``round3`` the same from the ``round2`` seed-0 lifter), ``replay`` (the control: the same fine-tuning with the pseudo-label terms weighted 0, so what
+   the pseudo-labels add is ``p100`` against ``replay``, not against the base).
+4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
+   ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
+   does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
+   held-out sequences of docs/benchmark_sequences.txt, and AIST++'s nine real cameras (gt observations).
+5. **table** -- PA-MPJPE / MPJPE per row and set, mean and spread over seeds, change against the base.
+
+Each stage caches its results in ``--work``; rerunning resumes.
+
+    OMP_NUM_THREADS=1 python benchmarks/weak_supervision.py --work ws-work [--seeds 0,1,2] [--json docs/results_weak_supervision.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+BIN = Path(sys.executable).parent
+POOL_ACTORS = ("hdm05_bd", "hdm05_bk", "hdm05_mm")
+HELD_OUT_ACTOR = "hdm05_dg"
+FPS, MAX_FRAMES = 10.0, 300
+CAMERAS = 3  # virtual cameras per pool sequence (HDM05 takes are short: 2.3 s on average)
+MIN_TRACK_FRAMES = 10  # dataset build --min-track-frames (1 s at 10 fps; the default 25 drops most takes)
+EVAL_ROWS = ("init", "E_R+E_P+E_T")
+TRAIN_ROWS = {
+    "p10": ["--pseudo-fraction", "0.1"],
+    "p100": [],
+    "nosel": ["--no-selection"],
+    "full": ["--pseudo-loss", "full"],
+    "oracle": None,  # this script's own fine-tuning on the truth
+    "replay": None,  # the same fine-tuning with the pseudo-label terms weighted 0 (mocap replay only): the control
+    "round2": None,  # needs the p100 seed-0 lifter first
+    "round3": None,  # needs the round2 seed-0 lifter
+}
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
+
+
+def hdm05_files(mocap: Path, subjects: tuple[str, ...]) -> list[Path]:
+    with open(mocap / "index.csv") as f:
+        return [mocap / r["file"] for r in csv.DictReader(f) if r["source"] == "hdm05" and r["subject"] in subjects]
+
+
+def _pool_part(args: tuple[list[tuple[int, str]], str]) -> dict[str, np.ndarray]:
+    from bundlebody.body.anny import AnnyBody
+    from bundlebody.eval.mocap_benchmark import make_benchmark_clip, write_observations
+
+    items, obs = args
+    torch.set_num_threads(1)
+    body = AnnyBody(dtype=torch.float64)
+    truth = {}
+    for seed, path in items:
+        clip = make_benchmark_clip(body, Path(path), "detector", FPS, seed=seed, max_frames=MAX_FRAMES)
+        name = f"{clip.name}__cam{seed % CAMERAS}"
+        written = write_observations(clip, Path(obs) / "staging")
+        os.replace(written, Path(obs) / f"{name}.json")
+        truth[f"{name}/keypoints_3d"] = clip.retargeted_coco.astype(np.float32)
+        truth[f"{name}/valid"] = clip.valid
+    return truth
+
+
+def stage_pool(work: Path, mocap: Path, jobs: int) -> None:
+    if (work / "truth.npz").exists():
+        return
+    from multiprocessing import get_context
+
+    files = hdm05_files(mocap, POOL_ACTORS)
+    log(f"pool: {len(files)} HDM05 sequences of {', '.join(POOL_ACTORS)} through virtual cameras")
+    items = [(1000 + CAMERAS * i + k, str(f)) for i, f in enumerate(files) for k in range(CAMERAS)]
+    parts = [items[k::jobs] for k in range(jobs)]
+    with get_context("spawn").Pool(jobs) as pool:
+        truths = pool.map(_pool_part, [(p, str(work / "obs")) for p in parts])
+    merged = {k: v for t in truths for k, v in t.items()}
+    (work / "obs" / "staging").rmdir()
+    np.savez_compressed(work / "truth.partial.npz", **merged)
+    os.replace(work / "truth.partial.npz", work / "truth.npz")
+
+
+def run(cmd: list[str], logfile: Path) -> None:
+    log(" ".join(cmd[:3]) + " ... > " + logfile.name)
+    with open(logfile, "w") as f:
+        code = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if code != 0:
+        raise SystemExit(f"failed ({code}): {' '.join(cmd)}; see {logfile}")
+
+
+def build(work: Path, out: Path, workers: int, lifter: Path | None = None) -> None:
+    if (out / "dataset.json").exists():
+        return
+    cmd = [str(BIN / "bundlebody"), "dataset", "build", str(work / "obs"), "--out", str(out), "--workers", str(workers), "--keep-rejected",
+           "--min-track-frames", str(MIN_TRACK_FRAMES)]
+    if lifter is not None:
+        cmd += ["--lifter", str(lifter)]
+    run(cmd, work / f"{out.name}.log")
+
+
+def lifter_path(work: Path, row: str, seed: int) -> Path:
+    return work / "lifters" / f"{row}_s{seed}.pt"
+
+
+def train_command(work: Path, row: str, seed: int, datasets: list[Path], mocap: Path) -> list[str]:
+    out = lifter_path(work, row, seed)
+    if row in ("oracle", "replay"):
+        return [sys.executable, __file__, "--work", str(work), "--mocap", str(mocap), "_custom", "--row", row, "--seed", str(seed),
+                *sum((["--dataset", str(d)] for d in datasets), [])]  # fmt: skip
+    flags = TRAIN_ROWS[row] or []
+    data = [work / f"pool_{row}"] + datasets[1:] if row.startswith("round") else datasets
+    return [str(BIN / "bundlebody"), "init", "train", *sum((["--pseudo-labels", str(d)] for d in data), []), *flags,
+            "--mocap", str(mocap), "--seed", str(seed), "--out", str(out)]  # fmt: skip
+
+
+def oracle_labels(work: Path, datasets: list[Path], seed: int):
+    """Every observed frame of the pool's tracks with the sequence's true 3D (the retargeted body's COCO-17,
+    camera frame) in place of the fit's; real-clip datasets (no truth) are left out."""
+    import pyarrow.parquet as pq
+
+    from bundlebody.init.pseudo_labels import read_pseudo_labels
+
+    truth = np.load(work / "truth.npz")
+    pool = datasets[0]
+    labels = read_pseudo_labels([pool], selection=False, seed=seed)
+    # read_pseudo_labels keeps shard order; recover (video, frame) for each kept row the same way.
+    keys = []
+    for shard in sorted((pool / "frames").glob("part-*.parquet")):
+        t = pq.read_table(shard, columns=["video_id", "frame", "observed", "keypoints_2d", "keypoints_3d"]).to_pydict()
+        for v, fr, ob, k2, k3 in zip(t["video_id"], t["frame"], t["observed"], t["keypoints_2d"], t["keypoints_3d"]):
+            a2, a3 = np.asarray(k2, np.float32), np.asarray(k3, np.float32)
+            if ob and np.isfinite(a3).all() and np.isfinite(a2).all() and (a2.reshape(17, 3)[:, 2] > 0).any():
+                keys.append((v, int(fr)))
+    if len(keys) != len(labels):
+        raise SystemExit(f"oracle: {len(keys)} keys for {len(labels)} frames")
+    clips = pq.read_table(pool / "clips.parquet", columns=["video_id", "source"]).to_pydict()
+    stem = {v: Path(src).stem for v, src in zip(clips["video_id"], clips["source"])}  # video_id shortens long names
+    target = labels.keypoints_3d.copy()
+    keep = np.zeros(len(keys), bool)
+    for i, (v, fr) in enumerate(keys):
+        name = stem[v]
+        k3, valid = truth[f"{name}/keypoints_3d"], truth[f"{name}/valid"]
+        if fr < len(k3) and valid[fr]:
+            target[i], keep[i] = k3[fr], True
+    labels.keypoints_3d = target
+    out = labels.subset(np.flatnonzero(keep))
+    out.counts = [dict(c, dataset=c["dataset"] + " (oracle: true 3D)", frames_used=int(keep.sum())) for c in labels.counts]
+    return out
+
+
+def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Path]) -> None:
+    """``oracle``: the pool's true 3D as labels; ``replay``: the p100 labels with both pseudo-label weights 0,
+    so only the mocap replay and the fine-tuning schedule act (what the pseudo-labels add is p100 - replay)."""
+    from dataclasses import replace
+
+    from bundlebody.init.pseudo_labels import read_pseudo_labels
+    from bundlebody.init.train import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
+
+    cfg = replace(TrainConfig(threads=1), **FINETUNE_CONFIG, seed=seed)
+    if row == "oracle":
+        labels, pcfg = oracle_labels(work, datasets, seed), PseudoConfig()
+    else:
+        labels, pcfg = read_pseudo_labels(datasets, seed=seed), PseudoConfig(w_pa=0.0, w_2d=0.0)
+    finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
+
+
+def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets: list[Path], jobs: int, workers: int) -> None:
+    """Fine-tune every ``(row, seed)`` of ``items`` not done yet, ``jobs`` at a time in the given order;
+    ``round2`` rows last (they need the ``p100`` seed-0 lifter and a second build)."""
+    (work / "lifters").mkdir(parents=True, exist_ok=True)
+    todo = [(r, s) for r, s in items if not r.startswith("round") and not lifter_path(work, r, s).exists()]
+
+    def one(item):
+        row, seed = item
+        t0 = time.perf_counter()
+        run(train_command(work, row, seed, datasets, mocap), work / "lifters" / f"{row}_s{seed}.log")
+        (work / "lifters" / f"{row}_s{seed}.seconds").write_text(f"{time.perf_counter() - t0:.1f}\n")
+
+    with ThreadPoolExecutor(jobs) as ex:
+        list(ex.map(one, todo))
+    for k in (2, 3):
+        again = [(r, s) for r, s in items if r == f"round{k}" and not lifter_path(work, r, s).exists()]
+        if again:
+            build(work, work / f"pool_round{k}", workers, lifter=lifter_path(work, "p100" if k == 2 else f"round{k - 1}", 0))
+            with ThreadPoolExecutor(jobs) as ex:
+                list(ex.map(one, again))
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+def eval_clips(body, mocap: Path):
+    from bundlebody.eval.mocap_benchmark import make_benchmark_clip
+    from bundlebody.eval.real_cameras import aist_view_clips
+
+    sets = {}
+    dg = hdm05_files(mocap, (HELD_OUT_ACTOR,))
+    sets["HDM05 dg (pool domain, held out)"] = [make_benchmark_clip(body, f, "detector", FPS, seed=5000 + i, max_frames=MAX_FRAMES) for i, f in enumerate(dg)]
+    listed = [Path(line.strip()) for line in (ROOT / "docs" / "benchmark_sequences.txt").read_text().splitlines() if line.strip()]
+    cmu = [ROOT / p if not p.is_absolute() else p for p in listed if "/hdm05/" not in p.as_posix()]
+    sets["CMU held out"] = [make_benchmark_clip(body, f, "detector", FPS, seed=i, max_frames=MAX_FRAMES) for i, f in enumerate(cmu)]
+    aist = mocap / "npz" / "aistpp" / "aist_sample.npz"
+    setting = mocap / "raw" / "aistpp" / "setting1.json"
+    sets["AIST++ real cameras"] = [clip for _, clip in aist_view_clips(body, aist, setting, FPS)]
+    return sets
+
+
+def _eval_part(args: tuple[str, list[tuple[str, str | None]]]) -> dict:
+    import functools
+    import pickle
+
+    from bundlebody.body.anny import AnnyBody
+    from bundlebody.eval.mocap_benchmark import average_rows, run_rows
+    from bundlebody.init.lifter import lifter_initialisation
+    from bundlebody.prior.files import load_pose_prior
+
+    clips_file, lifters = args
+    torch.set_num_threads(1)
+    body = AnnyBody(dtype=torch.float64)
+    prior = load_pose_prior()
+    with open(clips_file, "rb") as f:
+        sets = pickle.load(f)  # written by this script a moment ago (not user input)
+    out = {}
+    for name, path in lifters:
+        init = functools.partial(lifter_initialisation, path=path)
+        out[name] = {s: average_rows([run_rows(body, c, init, prior, EVAL_ROWS)[0] for c in clips]) for s, clips in sets.items()}
+        log(f"evaluated {name}")
+    return out
+
+
+def stage_eval(work: Path, mocap: Path, jobs: int) -> dict:
+    import pickle
+    from multiprocessing import get_context
+
+    clips_file = work / "eval_clips.pkl"
+    if not clips_file.exists():
+        from bundlebody.body.anny import AnnyBody
+
+        log("eval: building the held-out clips")
+        sets = eval_clips(AnnyBody(dtype=torch.float64), mocap)
+        with open(clips_file.with_suffix(".partial"), "wb") as f:
+            pickle.dump(sets, f)
+        os.replace(clips_file.with_suffix(".partial"), clips_file)
+    results_file = work / "eval.json"
+    results = json.loads(results_file.read_text()) if results_file.exists() else {}
+    lifters = [("base", None)] + [(p.stem, str(p)) for p in sorted((work / "lifters").glob("*.pt"))]
+    todo = [item for item in lifters if item[0] not in results]
+    if todo:
+        parts = [todo[k::jobs] for k in range(jobs) if todo[k::jobs]]
+        with get_context("spawn").Pool(len(parts)) as pool:
+            for part in pool.map(_eval_part, [(str(clips_file), p) for p in parts]):
+                results.update(part)
+        results_file.write_text(json.dumps(results, indent=1))
+    return results
+
+
+# ------------------------------------------------------------------------------------- label quality
+def label_quality(work: Path, dataset: Path, lifters: dict[str, str | None]) -> dict:
+    """How good the pseudo-labels are, where the truth is known (the pool): PA-MPJPE (mm, COCO-17, the
+    retargeted body's keypoints) of the fit's 3D on every observed frame, on the selected tracks' inlier
+    frames (the training frames) and on the rejected tracks; and of each lifter's own prediction on the
+    same frames (what BA adds over its initialiser is what the pseudo-labels can teach), also by E_norm bin."""
+    import pyarrow.parquet as pq
+
+    from bundlebody.body.anny import AnnyBody
+    from bundlebody.body.rig import rig_keypoints
+    from bundlebody.init.lifter import lifter_initialisation
+    from bundlebody.init.pseudo_labels import pa_keypoint_loss
+    from bundlebody.io.keypoints import read_keypoints
+
+    torch.set_num_threads(1)
+    truth = np.load(work / "truth.npz")
+    clips = pq.read_table(dataset / "clips.parquet", columns=["video_id", "source", "track_id", "selected", "E_norm"]).to_pydict()
+    source = dict(zip(clips["video_id"], clips["source"]))
+    enorm = {(v, t): e for v, t, e in zip(clips["video_id"], clips["track_id"], clips["E_norm"])}
+    selected = {(v, t) for v, t, s in zip(clips["video_id"], clips["track_id"], clips["selected"]) if s}
+    frames: dict[str, list] = {}
+    for shard in sorted((dataset / "frames").glob("part-*.parquet")):
+        t = pq.read_table(shard, columns=["video_id", "track_id", "frame", "observed", "inlier", "keypoints_3d"]).to_pydict()
+        for v, tr, fr, ob, inl, k3 in zip(t["video_id"], t["track_id"], t["frame"], t["observed"], t["inlier"], t["keypoints_3d"]):
+            frames.setdefault(v, []).append((tr, fr, ob, inl, np.asarray(k3, np.float64).reshape(17, 3)))
+    body = AnnyBody(dtype=torch.float64)
+    rows = []  # (training frame, inlier, E_norm of its track, BA error, each lifter's error...)
+    for v, items in frames.items():
+        name = Path(source[v]).stem
+        T, valid = truth[f"{name}/keypoints_3d"], truth[f"{name}/valid"]
+        kp = torch.from_numpy(np.asarray(read_keypoints(Path(source[v])).best_person(), np.float64))
+        predicted = []
+        for path in lifters.values():
+            init = lifter_initialisation(body, kp, path=path)
+            rig = body.keypoint_rig(init.shape, "coco17", shape_derivatives=False).to(torch.float64)
+            predicted.append(rig_keypoints(rig, init.pose).numpy())
+        for tr, fr, ob, inl, k3 in items:
+            if not ob or fr >= len(T) or not valid[fr] or not np.isfinite(k3).all():
+                continue
+            g = torch.from_numpy(T[fr].astype(np.float64))[None]
+            err = lambda x: 1000 * float(pa_keypoint_loss(torch.from_numpy(x)[None], g)[0])  # noqa: E731
+            rows.append(((v, tr) in selected and bool(inl), bool(inl), enorm[(v, tr)], err(k3), *[err(X[fr]) for X in predicted]))
+    r = np.array(rows, dtype=np.float64)
+    train, names = r[:, 0] > 0, list(lifters)
+    out = {"frames": {"observed": int(len(r)), "training": int(train.sum()), "rejected_or_outlier": int((~train).sum())}}
+    for label, m in (("observed", np.ones(len(r), bool)), ("training", train), ("rejected_or_outlier", ~train)):
+        out[label] = {"BA": float(r[m, 3].mean()), **{n: float(r[m, 4 + i].mean()) for i, n in enumerate(names)}}
+    out["by_enorm"] = []
+    for th in (0.4, 0.45, 0.5, 0.55, 0.58, 0.65, 0.8):
+        m = (r[:, 1] > 0) & (r[:, 2] <= th)  # inlier frames of tracks with E_norm <= th
+        if m.any():
+            out["by_enorm"].append({"threshold": th, "frames": int(m.sum()), "BA": float(r[m, 3].mean()),
+                                    **{n: float(r[m, 4 + i].mean()) for i, n in enumerate(names)}})  # fmt: skip
+    return out
+
+
+# --------------------------------------------------------------------------------------------- table
+def table(results: dict, work: Path) -> dict:
+    base = results["base"]
+    sets = list(base)
+    rows: dict[str, dict] = {"base": {}}
+    names = sorted({k.rsplit("_s", 1)[0] for k in results if k != "base"}, key=lambda r: list(TRAIN_ROWS).index(r))
+    lines = ["| lifter | seeds | " + " | ".join(f"{s}: lifter / lifter + BA" for s in sets) + " |", "|---" * (2 + len(sets)) + "|"]
+    for row in ["base"] + names:
+        keys = ["base"] if row == "base" else sorted(k for k in results if k.rsplit("_s", 1)[0] == row)
+        cells, figures = [], {}
+        for s in sets:
+            per = {}
+            for r in EVAL_ROWS:
+                v = np.array([results[k][s][r]["pa_mpjpe_mm"] for k in keys])
+                m = np.array([results[k][s][r]["mpjpe_mm"] for k in keys])
+                b = base[s][r]["pa_mpjpe_mm"]
+                per[r] = {"pa_mpjpe_mm": float(v.mean()), "pa_std": float(v.std()), "mpjpe_mm": float(m.mean()),
+                          "change_pct": float(100 * (v.mean() / b - 1)), "seeds": [float(x) for x in v]}  # fmt: skip
+            figures[s] = per
+            fmt = lambda r: f"{per[r]['pa_mpjpe_mm']:.1f}" + (f" ± {per[r]['pa_std']:.1f}" if len(keys) > 1 else "") + (
+                f" ({per[r]['change_pct']:+.1f}%)" if row != "base" else "")  # noqa: E731
+            cells.append(f"{fmt('init')} / {fmt('E_R+E_P+E_T')}")
+        rows[row] = {"keys": keys, "sets": figures}
+        lines.append(f"| {row} | {len(keys)} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines)
+    print(text)
+    return {"rows": rows, "markdown": text}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--work", type=Path, default=Path("ws-work"))
+    p.add_argument("--mocap", type=Path, default=SHARED / "mocap")
+    p.add_argument("--seeds", default="0,1,2", help="the first must be 0 (round2 starts from p100_s0)")
+    p.add_argument("--rows", default=",".join(TRAIN_ROWS), help="training rows: " + ", ".join(TRAIN_ROWS))
+    p.add_argument("--one-seed-rows", default="nosel,full,round3", help="rows trained with the first seed only (time)")
+    p.add_argument("--real", type=Path, action="append", default=[], help="a dataset built from real clips (with --keep-rejected), added to the pool")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--stop-after", choices=["pool", "build", "train", "eval"], default=None)
+    sub = p.add_subparsers(dest="internal")
+    o = sub.add_parser("_custom")
+    o.add_argument("--row", choices=["oracle", "replay"], required=True)
+    o.add_argument("--seed", type=int, required=True)
+    o.add_argument("--dataset", type=Path, action="append", default=[])
+    legacy = sub.add_parser("_oracle")  # the spelling of earlier runs of this script (resumed work folders)
+    legacy.add_argument("--seed", type=int, required=True)
+    legacy.add_argument("--dataset", type=Path, action="append", default=[])
+    a = p.parse_args()
+    a.work.mkdir(parents=True, exist_ok=True)
+    if a.internal == "_oracle":
+        a.internal, a.row = "_custom", "oracle"
+    if a.internal == "_custom":
+        stage_custom(a.work, a.mocap, a.row, a.seed, a.dataset)
+        return
+    t0 = time.perf_counter()
+    stage_pool(a.work, a.mocap, a.jobs)
+    if a.stop_after == "pool":
+        return
+    build(a.work, a.work / "pool", a.workers)
+    if a.stop_after == "build":
+        return
+    seeds = [int(s) for s in a.seeds.split(",")]
+    rows = [r for r in a.rows.split(",") if r]
+    one = set(a.one_seed_rows.split(","))
+    datasets = [a.work / "pool", *a.real]
+    items = [(r, s) for s in seeds for r in rows if s == seeds[0] or r not in one]  # every row's first seed first
+    stage_train(a.work, a.mocap, items, datasets, a.jobs, a.workers)
+    if a.stop_after == "train":
+        return
+    results = stage_eval(a.work, a.mocap, a.jobs)
+    out = table(results, a.work)
+    seconds = {p.stem: float(p.read_text()) for p in (a.work / "lifters").glob("*.seconds")}
+    quality_file = a.work / "label_quality.json"
+    if not quality_file.exists():
+        log("label quality on the pool (truth known)")
+        chosen: dict[str, str | None] = {"base lifter": None}
+        for row in ("p100", "oracle"):
+            if lifter_path(a.work, row, 0).exists():
+                chosen[f"{row}_s0"] = str(lifter_path(a.work, row, 0))
+        quality = {"round 1 (base lifter's fits)": label_quality(a.work, a.work / "pool", chosen)}
+        if (a.work / "pool_round2" / "dataset.json").exists():
+            quality["round 2 (p100_s0's fits)"] = label_quality(a.work, a.work / "pool_round2", {"base lifter": None})
+        if (a.work / "pool_round3" / "dataset.json").exists():
+            quality["round 3 (round2_s0's fits)"] = label_quality(a.work, a.work / "pool_round3", {"base lifter": None})
+        quality_file.write_text(json.dumps(quality, indent=1))
+    quality = json.loads(quality_file.read_text())
+    summary = {"pool_actors": POOL_ACTORS, "held_out_actor": HELD_OUT_ACTOR, "fps": FPS, "max_frames": MAX_FRAMES,
+               "datasets": [str(d) for d in datasets], "pool": json.loads((a.work / "pool" / "dataset.json").read_text()).get("counts"),
+               "train_seconds": seconds, "label_quality": quality, "eval": results, **out,
+               "seconds": time.perf_counter() - t0}  # fmt: skip
+    if a.json:
+        a.json.write_text(json.dumps(summary, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
