@@ -10,13 +10,14 @@ plus one empty task, then ``ray.shutdown``) is measured apart and subtracted for
 Prints clips/hour (videos/hour), frames/s, the 2-worker speed-up, seconds per stage summed over clips, and the
 peak resident memory of a worker; then the Kinetics-400 estimate (107K videos of ~250 frames).
 
-    OMP_NUM_THREADS=1 python benchmarks/dataset_throughput.py [--clips 12] [--frames 100] [--video] [--json OUT]
+    OMP_NUM_THREADS=1 python benchmarks/dataset_throughput.py [--clips 36] [--frames 100] [--video] [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import tempfile
 import time
@@ -47,7 +48,7 @@ def keypoint_inputs(folder: Path, clips: int, frames: int) -> Path:
         g = torch.Generator().manual_seed(i)
         poses = smooth_pose_sequence(frames, len(body.optimised_bones), g, amplitude=0.3)
         clip = make_clip(body, poses, seed=i, image_size=(450.0, 450.0))
-        kp = torch.cat([clip.detections, clip.confidences[..., None]], -1).numpy()[:, None]
+        kp = torch.cat([clip.keypoints_2d, clip.confidences[..., None]], -1).numpy()[:, None]
         seq = KeypointSequence(kp, np.full((frames, 1), 0.9), np.ones(frames, np.int64), image_size=np.array([450, 450]), fps=25.0)
         write_keypoints_npz(folder / f"synthetic_{i:03d}.npz", seq)
     return folder
@@ -96,7 +97,7 @@ def report(name: str, one: dict, two: dict) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--clips", type=int, default=12)
+    parser.add_argument("--clips", type=int, default=36, help="keypoint clips (12 measured 1.39x: each worker's model loading and first clip are not amortised; 36: 1.77x)")
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--video", action="store_true", help="also the video inputs (detection; slow)")
     parser.add_argument("--clip-seconds", type=float, default=0.4, help="video clip length (the demo is 1.7 s at 60 fps)")
@@ -118,7 +119,7 @@ def main() -> None:
         per_frame_core_s = 2 / results["video"]["two_workers"]["frames_per_s"]
     core_hours = 107_000 * 250 * per_frame_core_s / 3600
     print(f"Kinetics-400 estimate ({'video' if 'video' in results else 'keypoint'} inputs' rate): {per_frame_core_s * 1000:.0f} ms per frame "
-          f"per core -> {core_hours:,.0f} core-hours; in one day on {core_hours / 24 / 16:,.0f} nodes of 16 cores")  # fmt: skip
+          f"per core -> {core_hours:,.0f} core-hours; in one day on {math.ceil(core_hours / 24 / 16):,} node(s) of 16 cores")  # fmt: skip
     results["kinetics400"] = {"seconds_per_frame_per_core": per_frame_core_s, "core_hours": core_hours, "nodes_16_cores_one_day": core_hours / 24 / 16}
     if args.json:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
