@@ -15,7 +15,8 @@ engine's own pseudo-labels?
    well as PA), ``oracle`` (the same pool frames with their true 3D instead of the fit's: the ceiling),
    ``round2`` (the pool re-fitted from the ``p100`` seed-0 lifter, relabelled, fine-tuned again from the
    base; ``round3`` the same from the ``round2`` seed-0 lifter), ``replay`` (the control: the same fine-tuning with the pseudo-label terms weighted 0, so what
-   the pseudo-labels add is ``p100`` against ``replay``, not against the base).
+   the pseudo-labels add is ``p100`` against ``replay``, not against the base), ``half`` / ``quarter``
+   (``p100`` with the pseudo-label weights at 0.5 / 0.25), ``round3half`` (round 3's labels at 0.5).
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
    does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
@@ -60,9 +61,16 @@ TRAIN_ROWS = {
     "full": ["--pseudo-loss", "full"],
     "oracle": None,  # this script's own fine-tuning on the truth
     "replay": None,  # the same fine-tuning with the pseudo-label terms weighted 0 (mocap replay only): the control
+    "half": None,  # p100 with both pseudo-label weights 0.5 (the trade between the pool domain and the rest)
+    "quarter": None,  # the same at 0.25
+    "round3half": None,  # round3's labels at weight 0.5
     "round2": None,  # needs the p100 seed-0 lifter first
     "round3": None,  # needs the round2 seed-0 lifter
 }
+
+
+CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "quarter": 0.25, "round3half": 0.5}
+"""Rows fine-tuned by this script on the p100 labels with both pseudo-label weights set to this."""
 
 
 def log(message: str) -> None:
@@ -133,11 +141,11 @@ def lifter_path(work: Path, row: str, seed: int) -> Path:
 
 def train_command(work: Path, row: str, seed: int, datasets: list[Path], mocap: Path) -> list[str]:
     out = lifter_path(work, row, seed)
-    if row in ("oracle", "replay"):
+    if row in CUSTOM_WEIGHTS or row == "oracle":
         return [sys.executable, __file__, "--work", str(work), "--mocap", str(mocap), "_custom", "--row", row, "--seed", str(seed),
                 *sum((["--dataset", str(d)] for d in datasets), [])]  # fmt: skip
-    flags = TRAIN_ROWS[row] or []
-    data = [work / f"pool_{row}"] + datasets[1:] if row.startswith("round") else datasets
+    flags = (TRAIN_ROWS[row] or []) + ["--pseudo-weight", "1"]  # the table's rows: pseudo-label terms at weight 1
+    data = [work / f"pool_{row}"] + datasets[1:] if row in ("round2", "round3") else datasets
     return [str(BIN / "bundlebody"), "init", "train", *sum((["--pseudo-labels", str(d)] for d in data), []), *flags,
             "--mocap", str(mocap), "--seed", str(seed), "--out", str(out)]  # fmt: skip
 
@@ -178,8 +186,9 @@ def oracle_labels(work: Path, datasets: list[Path], seed: int):
 
 
 def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Path]) -> None:
-    """``oracle``: the pool's true 3D as labels; ``replay``: the p100 labels with both pseudo-label weights 0,
-    so only the mocap replay and the fine-tuning schedule act (what the pseudo-labels add is p100 - replay)."""
+    """``oracle``: the pool's true 3D as labels; ``replay`` / ``half`` / ``quarter``: the p100 labels with both
+    pseudo-label weights at ``CUSTOM_WEIGHTS[row]`` (replay, weight 0: only the mocap replay and the
+    fine-tuning schedule act, so what the pseudo-labels add is p100 - replay)."""
     from dataclasses import replace
 
     from bundlebody.init.pseudo_labels import read_pseudo_labels
@@ -187,9 +196,12 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
 
     cfg = replace(TrainConfig(threads=1), **FINETUNE_CONFIG, seed=seed)
     if row == "oracle":
-        labels, pcfg = oracle_labels(work, datasets, seed), PseudoConfig()
+        labels, pcfg = oracle_labels(work, datasets, seed), PseudoConfig(w_pa=1.0, w_2d=1.0)
     else:
-        labels, pcfg = read_pseudo_labels(datasets, seed=seed), PseudoConfig(w_pa=0.0, w_2d=0.0)
+        w = CUSTOM_WEIGHTS[row]
+        if row.startswith("round3"):
+            datasets = [work / "pool_round3", *datasets[1:]]
+        labels, pcfg = read_pseudo_labels(datasets, seed=seed), PseudoConfig(w_pa=w, w_2d=w)
     finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
 
 
@@ -197,7 +209,7 @@ def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets:
     """Fine-tune every ``(row, seed)`` of ``items`` not done yet, ``jobs`` at a time in the given order;
     ``round2`` rows last (they need the ``p100`` seed-0 lifter and a second build)."""
     (work / "lifters").mkdir(parents=True, exist_ok=True)
-    todo = [(r, s) for r, s in items if not r.startswith("round") and not lifter_path(work, r, s).exists()]
+    todo = [(r, s) for r, s in items if r not in ("round2", "round3") and not lifter_path(work, r, s).exists()]
 
     def one(item):
         row, seed = item
@@ -372,7 +384,7 @@ def main() -> None:
     p.add_argument("--mocap", type=Path, default=SHARED / "mocap")
     p.add_argument("--seeds", default="0,1,2", help="the first must be 0 (round2 starts from p100_s0)")
     p.add_argument("--rows", default=",".join(TRAIN_ROWS), help="training rows: " + ", ".join(TRAIN_ROWS))
-    p.add_argument("--one-seed-rows", default="nosel,full,round3", help="rows trained with the first seed only (time)")
+    p.add_argument("--one-seed-rows", default="nosel,full,round3,half,quarter,round3half", help="rows trained with the first seed only (time)")
     p.add_argument("--real", type=Path, action="append", default=[], help="a dataset built from real clips (with --keep-rejected), added to the pool")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--workers", type=int, default=2)
@@ -380,7 +392,7 @@ def main() -> None:
     p.add_argument("--stop-after", choices=["pool", "build", "train", "eval"], default=None)
     sub = p.add_subparsers(dest="internal")
     o = sub.add_parser("_custom")
-    o.add_argument("--row", choices=["oracle", "replay"], required=True)
+    o.add_argument("--row", choices=["oracle", *CUSTOM_WEIGHTS], required=True)
     o.add_argument("--seed", type=int, required=True)
     o.add_argument("--dataset", type=Path, action="append", default=[])
     legacy = sub.add_parser("_oracle")  # the spelling of earlier runs of this script (resumed work folders)

@@ -15,6 +15,7 @@ and cache retargeted sequences under bundlebody's cache folder.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Optional
@@ -89,6 +90,7 @@ def init_train(
     pseudo_labels: Optional[list[Path]] = typer.Option(None, "--pseudo-labels", help="A dataset from `bundlebody dataset build` to fine-tune on (repeat for several): its selected inlier frames, detections as input, bundle-adjusted 3D as target."),
     pseudo_fraction: float = typer.Option(1.0, "--pseudo-fraction", help="Use this fraction of the pseudo-labelled frames (seeded)."),
     pseudo_loss: str = typer.Option("pa", "--pseudo-loss", help="pa (Procrustes-aligned 3D only + 2D, the paper's Table 4) | full (also root-centred 3D)."),
+    pseudo_weight: float = typer.Option(0.5, "--pseudo-weight", help="Weight of the pseudo-label terms against the mocap replay's (0.5: measured in docs/RESULTS.md, 'Weak supervision')."),
     no_selection: bool = typer.Option(False, "--no-selection", help="Every stored frame of every track, not just selected inlier frames (needs a dataset built with --keep-rejected)."),
     init_from: Optional[Path] = typer.Option(None, "--init-from", help="Lifter to start from (default with --pseudo-labels: the shipped one; fine-tuning)."),
 ) -> None:
@@ -96,7 +98,8 @@ def init_train(
     With --pseudo-labels: fine-tune a lifter on the data engine's bundle-adjusted frames (weak supervision)."""
     _threads(threads)
     if pseudo_labels or init_from is not None:
-        _init_finetune(mocap, out, steps, batch, seed, threads, pseudo_labels or [], pseudo_fraction, pseudo_loss, no_selection, init_from)
+        _init_finetune(mocap, out, steps, batch, seed, threads, pseudo_labels or [], pseudo_fraction, pseudo_loss, no_selection, init_from,
+                       pseudo_weight)  # fmt: skip
         return
     from dataclasses import replace
 
@@ -114,7 +117,7 @@ def init_train(
     typer.echo(json.dumps(summary, indent=1))
 
 
-def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, loss, no_selection, init_from) -> None:
+def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, loss, no_selection, init_from, weight=0.5) -> None:
     """``init train --pseudo-labels``: fine-tuning on pseudo-labels (``bundlebody.init.train.finetune_lifter``)."""
     from dataclasses import replace
 
@@ -126,6 +129,8 @@ def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, 
             raise BundleBodyError("--init-from fine-tunes on pseudo-labels: give --pseudo-labels DATASET", where="--init-from")
         if loss not in ("pa", "full"):
             raise BundleBodyError(f"must be pa or full, got {loss!r}", where="--pseudo-loss")
+        if not (math.isfinite(weight) and weight > 0):
+            raise BundleBodyError(f"must be a finite positive number, got {weight}", where="--pseudo-weight")
         if out.resolve() == (PACKAGE_DATA / "lifter.pt").resolve():
             raise BundleBodyError("fine-tuning does not overwrite the shipped lifter; give --out PATH", where="--out")
         cfg = replace(TrainConfig(threads=threads), **FINETUNE_CONFIG)
@@ -133,10 +138,10 @@ def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, 
         cfg = replace(cfg, **changes)
         labels = read_pseudo_labels(datasets, selection=not no_selection, fraction=fraction, seed=cfg.seed)
         flags = "".join(f" --pseudo-labels {d}" for d in datasets) + (f" --pseudo-fraction {fraction:g}" if fraction != 1.0 else "")
-        flags += (f" --pseudo-loss {loss}" if loss != "pa" else "") + (" --no-selection" if no_selection else "")
+        flags += (f" --pseudo-loss {loss}" if loss != "pa" else "") + (" --no-selection" if no_selection else "") + f" --pseudo-weight {weight:g}"
         flags += (f" --init-from {init_from}" if init_from else "") + "".join(f" --{k} {v}" for k, v in changes.items())
         command = f"bundlebody init train{flags} --out {out}"
-        summary = finetune_lifter(_mocap(mocap), out, labels, cfg, PseudoConfig(loss=loss), init_from, progress=lambda m: typer.echo(m),
+        summary = finetune_lifter(_mocap(mocap), out, labels, cfg, PseudoConfig(loss=loss, w_pa=weight, w_2d=weight, w_full=weight), init_from, progress=lambda m: typer.echo(m),
                                   command=command)  # fmt: skip
     except BundleBodyError as error:
         _fail(error)

@@ -86,6 +86,8 @@ def test_doctor_names_the_lifter_in_use():
         (["--pseudo-fraction", "0"], "--pseudo-fraction"),
         (["--pseudo-fraction", "1.5"], "--pseudo-fraction"),
         (["--pseudo-loss", "l2"], "--pseudo-loss"),
+        (["--pseudo-weight", "0"], "--pseudo-weight"),
+        (["--pseudo-weight", "nan"], "--pseudo-weight"),
         (["--out", str(default_lifter_path())], "shipped lifter"),
     ],
 )
