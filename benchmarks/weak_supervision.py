@@ -395,13 +395,8 @@ def main() -> None:
     o.add_argument("--row", choices=["oracle", *CUSTOM_WEIGHTS], required=True)
     o.add_argument("--seed", type=int, required=True)
     o.add_argument("--dataset", type=Path, action="append", default=[])
-    legacy = sub.add_parser("_oracle")  # the spelling of earlier runs of this script (resumed work folders)
-    legacy.add_argument("--seed", type=int, required=True)
-    legacy.add_argument("--dataset", type=Path, action="append", default=[])
     a = p.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
-    if a.internal == "_oracle":
-        a.internal, a.row = "_custom", "oracle"
     if a.internal == "_custom":
         stage_custom(a.work, a.mocap, a.row, a.seed, a.dataset)
         return

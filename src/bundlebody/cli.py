@@ -758,9 +758,9 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     if config is not None:
         weights, _ = load_settings(config, weights, SolverConfig())
     focal_px = _focal_px(focal, IMAGE_SIZE)
+    _check_lifter(lifter, init)
     body = load_body(quiet)
     prior = _default_prior(body, quiet)
-    _check_lifter(lifter, init)
     if init == "lifter":
         from bundlebody.init.lifter import lifter_initialisation as initialise
 

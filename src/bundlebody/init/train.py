@@ -559,6 +559,41 @@ def _lr(step: int, cfg: TrainConfig) -> float:
     return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * min(p, 1.0)))
 
 
+def _optimiser(net: LifterNet, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with weight decay on the weight matrices only (not on biases and norms)."""
+    decay = [p for p in net.parameters() if p.ndim >= 2]
+    no_decay = [p for p in net.parameters() if p.ndim < 2]
+    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+
+
+class _StepLog:
+    """Running means of each step's figures, flushed every ``every`` steps (and at the last) into a
+    history row ``{"step", "seconds", figure: mean}``."""
+
+    def __init__(self, steps: int, every: int) -> None:
+        self.steps, self.every, self.start = steps, every, time.perf_counter()
+        self.history: list[dict] = []
+        self._running: dict[str, float] = {}
+        self._count = 0
+
+    def add(self, step: int, record: dict[str, float]) -> dict | None:
+        """Add step ``step``'s figures; the averaged row when this step flushes, else None."""
+        for k, v in record.items():
+            self._running[k] = self._running.get(k, 0.0) + v
+        self._count += 1
+        if (step + 1) % self.every and step + 1 != self.steps:
+            return None
+        avg = {k: v / self._count for k, v in self._running.items()}
+        self._running, self._count = {}, 0
+        row = {"step": step + 1, "seconds": round(time.perf_counter() - self.start, 1), **{k: round(v, 5) for k, v in avg.items()}}
+        self.history.append(row)
+        return {**avg, "seconds": time.perf_counter() - self.start}
+
+    @property
+    def seconds(self) -> float:
+        return time.perf_counter() - self.start
+
+
 def train_network(data: TrainData, cfg: TrainConfig, progress: Callable[[str], None] | None = None) -> tuple[LifterNet, dict]:
     """The training loop (AdamW, warmup + cosine learning rate, fixed seeds)."""
     torch.manual_seed(cfg.seed)
@@ -568,13 +603,9 @@ def train_network(data: TrainData, cfg: TrainConfig, progress: Callable[[str], N
         net.shape_mean.copy_(data.anchors.shapes[data.own_anchor].mean(0))
         probe, _, _ = synthesise(data.rotations, data.own_anchor, data.anchors, torch.randint(len(data.rotations), (4096,), generator=g), g, cfg)
         net.log_scale_mean.copy_(probe.log_scale.mean())
-    decay = [p for n, p in net.named_parameters() if p.ndim >= 2]
-    no_decay = [p for n, p in net.named_parameters() if p.ndim < 2]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+    opt = _optimiser(net, cfg)
     n = len(data.rotations)
-    start = time.perf_counter()
-    history = []
-    running: dict[str, float] = {}
+    log = _StepLog(cfg.steps, 250)
     for step in range(cfg.steps):
         for group in opt.param_groups:
             group["lr"] = _lr(step, cfg)
@@ -587,21 +618,15 @@ def train_network(data: TrainData, cfg: TrainConfig, progress: Callable[[str], N
         terms = {k: v.detach() for k, v in terms.items()}
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
         opt.step()
-        for k, v in terms.items():
-            running[k] = running.get(k, 0.0) + v.item()
-        if (step + 1) % 250 == 0 or step + 1 == cfg.steps:
-            count = 250 if (step + 1) % 250 == 0 else (step + 1) % 250
-            avg = {k: v / count for k, v in running.items()}
-            running = {}
-            elapsed = time.perf_counter() - start
-            history.append({"step": step + 1, "seconds": round(elapsed, 1), **{k: round(v, 5) for k, v in avg.items()}})
-            if progress is not None:
-                progress(
-                    f"[{elapsed:6.0f} s] step {step + 1}/{cfg.steps} lr {_lr(step, cfg):.2e} loss {avg['total']:.4f} "
-                    f"(3d {1000 * avg['3d']:.1f} mm, 2d {avg['2d']:.4f} box, rot {avg['rot']:.3f}, shape {avg['shape']:.3f}, cam {avg['camera']:.3f})"
-                )
+        avg = log.add(step, {k: v.item() for k, v in terms.items()})
+        if avg is not None and progress is not None:
+            elapsed = avg["seconds"]
+            progress(
+                f"[{elapsed:6.0f} s] step {step + 1}/{cfg.steps} lr {_lr(step, cfg):.2e} loss {avg['total']:.4f} "
+                f"(3d {1000 * avg['3d']:.1f} mm, 2d {avg['2d']:.4f} box, rot {avg['rot']:.3f}, shape {avg['shape']:.3f}, cam {avg['camera']:.3f})"
+            )
     net.eval()
-    return net, {"seconds": time.perf_counter() - start, "history": history, "samples": cfg.steps * cfg.batch}
+    return net, {"seconds": log.seconds, "history": log.history, "samples": cfg.steps * cfg.batch}
 
 
 # ---------------------------------------------------------------------------------------- evaluation
@@ -930,13 +955,9 @@ def finetune_network(
     torch.manual_seed(cfg.seed)
     g = torch.Generator().manual_seed(cfg.seed)
     net.train()
-    decay = [p for n, p in net.named_parameters() if p.ndim >= 2]
-    no_decay = [p for n, p in net.named_parameters() if p.ndim < 2]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+    opt = _optimiser(net, cfg)
     n, m = len(data.rotations), len(pseudo.features)
-    start = time.perf_counter()
-    history, running = [], {}
-    every = max(1, min(250, cfg.steps // 8))
+    log = _StepLog(cfg.steps, max(1, min(250, cfg.steps // 8)))
     for step in range(cfg.steps):
         for group in opt.param_groups:
             group["lr"] = _lr(step, cfg)
@@ -952,22 +973,16 @@ def finetune_network(
         opt.step()
         record = {"total": total.item(), "3d": terms["3d"].item(), "2d": terms["2d"].item(), "pseudo_pa": pterms["pa"].item(),
                   "pseudo_2d": pterms["2d"].item(), "pseudo_full": pterms["full"].item()}  # fmt: skip
-        for k, v in record.items():
-            running[k] = running.get(k, 0.0) + v
-        if (step + 1) % every == 0 or step + 1 == cfg.steps:
-            count = every if (step + 1) % every == 0 else (step + 1) % every
-            avg = {k: v / count for k, v in running.items()}
-            running = {}
-            elapsed = time.perf_counter() - start
-            history.append({"step": step + 1, "seconds": round(elapsed, 1), **{k: round(v, 5) for k, v in avg.items()}})
-            if progress is not None:
-                progress(
-                    f"[{elapsed:6.0f} s] step {step + 1}/{cfg.steps} lr {_lr(step, cfg):.2e} loss {avg['total']:.4f} (mocap 3d "
-                    f"{1000 * avg['3d']:.1f} mm, 2d {avg['2d']:.4f}; pseudo PA {1000 * avg['pseudo_pa']:.1f} mm, 2d {avg['pseudo_2d']:.4f}, "
-                    f"full {1000 * avg['pseudo_full']:.1f} mm)"
-                )
+        avg = log.add(step, record)
+        if avg is not None and progress is not None:
+            elapsed = avg["seconds"]
+            progress(
+                f"[{elapsed:6.0f} s] step {step + 1}/{cfg.steps} lr {_lr(step, cfg):.2e} loss {avg['total']:.4f} (mocap 3d "
+                f"{1000 * avg['3d']:.1f} mm, 2d {avg['2d']:.4f}; pseudo PA {1000 * avg['pseudo_pa']:.1f} mm, 2d {avg['pseudo_2d']:.4f}, "
+                f"full {1000 * avg['pseudo_full']:.1f} mm)"
+            )
     net.eval()
-    return net, {"seconds": time.perf_counter() - start, "history": history, "samples": cfg.steps * cfg.batch,
+    return net, {"seconds": log.seconds, "history": log.history, "samples": cfg.steps * cfg.batch,
                  "pseudo_samples": cfg.steps * pcfg.batch}  # fmt: skip
 
 

@@ -36,7 +36,7 @@ from bundlebody.body.model import STD17_NAMES
 from bundlebody.errors import BundleBodyError
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import CORE15_STD17, Retargeted, retarget
-from bundlebody.prior.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.prior.gmm import GaussianMixture, expectation_maximisation, fit_gaussian_mixture
 from bundlebody.prior.health import MIN_FRAMES, MIN_WEIGHT, PriorHealth, prior_health, single_gaussian
 
 log = logging.getLogger(__name__)
@@ -220,31 +220,8 @@ def fit_supported_mixture(
         means[dead], means[strong] = means[strong] + step, means[strong] - step
         covs[dead] = covs[strong]
         log_w[dead] = log_w[strong] = (0.5 * w[strong]).log()
-        mix = _em(x, log_w, means, covs, iterations, regularisation)
+        mix = expectation_maximisation(x, log_w, means, covs, iterations, regularisation)
     return GaussianMixture(mix.log_weights, mix.means, mix.precision_cholesky, bones=bones)
-
-
-def _em(x: torch.Tensor, log_w: torch.Tensor, means: torch.Tensor, covs: torch.Tensor, iterations: int,
-        regularisation: float) -> GaussianMixture:  # fmt: skip
-    """Full-covariance EM from the given parameters (``fit_gaussian_mixture``'s updates and stop rule)."""
-    N, D = x.shape
-    eye = torch.eye(D, dtype=x.dtype)
-    previous = math.inf
-    for _ in range(iterations):
-        mix = GaussianMixture(log_w, means, torch.linalg.cholesky(torch.linalg.inv(covs)))
-        logc = mix._log_components(x)
-        nll = -torch.logsumexp(logc, -1).mean().item()
-        gamma = torch.softmax(logc, -1)
-        nk = gamma.sum(0) + 1e-10
-        log_w = (nk / N).log()
-        means = (gamma.T @ x) / nk[:, None]
-        diff = x[:, None, :] - means[None]
-        covs = torch.einsum("ng,ngd,nge->gde", gamma, diff, diff) / nk[:, None, None] + regularisation * eye
-        if abs(previous - nll) < 1e-8 * max(1.0, abs(nll)):
-            break
-        previous = nll
-    Lp = torch.linalg.cholesky(torch.linalg.inv(covs))
-    return GaussianMixture(log_w - torch.logsumexp(log_w, 0), means, Lp)
 
 
 def knee_flexion_sign(body) -> float:

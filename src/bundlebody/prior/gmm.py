@@ -229,6 +229,17 @@ def fit_gaussian_mixture(
     cov = torch.cov(x.T) + regularisation * torch.eye(D, dtype=x.dtype)
     covs = cov.expand(components, D, D).clone()
     log_w = torch.full((components,), -math.log(components), dtype=x.dtype)
+    mix = expectation_maximisation(x, log_w, means, covs, iterations, regularisation)
+    return GaussianMixture(mix.log_weights, mix.means, mix.precision_cholesky, bones=bones, provenance=provenance)
+
+
+def expectation_maximisation(
+    x: torch.Tensor, log_w: torch.Tensor, means: torch.Tensor, covs: torch.Tensor, iterations: int, regularisation: float
+) -> GaussianMixture:
+    """Full-covariance EM on ``x (N, D)`` from ``log_w (G,)``, ``means (G, D)``, ``covs (G, D, D)``; stops when
+    the mean NLL changes by less than 1e-8 (relative) or after ``iterations``; ``regularisation`` is added
+    to every covariance diagonal."""
+    N, D = x.shape
     previous = math.inf
     eye = torch.eye(D, dtype=x.dtype)
     for _ in range(iterations):
@@ -246,4 +257,4 @@ def fit_gaussian_mixture(
             break
         previous = nll
     Lp = torch.linalg.cholesky(torch.linalg.inv(covs))
-    return GaussianMixture(log_w - torch.logsumexp(log_w, 0), means, Lp, bones=bones, provenance=provenance)
+    return GaussianMixture(log_w - torch.logsumexp(log_w, 0), means, Lp)
