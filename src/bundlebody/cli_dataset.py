@@ -58,6 +58,15 @@ def build(
         for path, option in ((lifter, "--lifter"), (prior, "--prior")):
             if path is not None and not path.is_file():
                 raise BundleBodyError("not a file", where=f"{option} {path}")
+        # Read both once here, so a broken file is one error before the cluster starts, not a failed row per clip.
+        if lifter is not None:
+            from bundlebody.init.lifter import load_lifter
+
+            load_lifter(lifter)
+        if prior is not None:
+            from bundlebody.prior.gmm import GaussianMixture
+
+            GaussianMixture.load(prior)
         try:
             rule = SelectionRule(max_people, min_track_frames, DEFAULT_ENORM_THRESHOLD if enorm_threshold is None else enorm_threshold)
         except ValueError as error:

@@ -105,3 +105,14 @@ def test_init_train_refuses_a_folder_that_is_not_a_dataset(tmp_path):
     fake.mkdir()
     result = runner.invoke(app, ["init", "train", "--pseudo-labels", str(fake), "--out", str(tmp_path / "l.pt")])
     assert result.exit_code != 0 and "not_a_dataset" in result.output and "Traceback" not in result.output, result.output
+
+
+@pytest.mark.parametrize("option, suffix", [("--lifter", ".pt"), ("--prior", ".npz")])
+def test_dataset_build_reads_lifter_and_prior_before_starting(observations, tmp_path, option, suffix):
+    """A broken file is one error before the cluster starts, not one failed row per clip."""
+    junk = tmp_path / f"junk{suffix}"
+    junk.write_bytes(b"not a model file")
+    out = tmp_path / "D"
+    result = runner.invoke(app, ["dataset", "build", str(observations / "pool"), "--out", str(out), option, str(junk)])
+    assert result.exit_code != 0 and junk.name in result.output and "Traceback" not in result.output, result.output
+    assert not out.exists()

@@ -163,3 +163,14 @@ def test_finetuning_lowers_the_pseudo_label_loss(anny64, dataset):
     assert net.training and all(p.requires_grad for p in net.parameters())
     with pytest.raises(BundleBodyError, match="pseudo-loss"):
         train.finetune_network(data, pseudo, net, cfg, replace(pcfg, loss="abs"))
+
+
+@pytest.mark.parametrize("victim", ["frames", "clips.parquet"])
+def test_a_table_that_is_not_parquet_is_a_one_line_error(dataset, tmp_path, victim):
+    broken = tmp_path / "broken"
+    shutil.copytree(dataset, broken, ignore=shutil.ignore_patterns("results"))
+    for table in ([broken / "clips.parquet"] if victim == "clips.parquet" else sorted((broken / "frames").glob("part-*.parquet"))):
+        table.write_text("not parquet")
+    with pytest.raises(BundleBodyError, match="not a readable dataset table") as info:
+        read_pseudo_labels(broken)
+    assert "\n" not in str(info.value) and str(broken) in str(info.value)

@@ -81,6 +81,18 @@ def _list_column(table, name: str, width: int) -> np.ndarray:
     return np.asarray(flat, dtype=np.float32).reshape(len(col), width)
 
 
+def _read_table(path: Path, columns: list[str]):
+    """``columns`` of the Parquet file ``path``; a file that is not Parquet, or lacks a column, is a
+    BundleBodyError naming it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path, columns=columns)
+    except (pa.ArrowException, OSError, KeyError) as error:
+        raise BundleBodyError(f"not a readable dataset table ({type(error).__name__}: {str(error)[:160]})", where=str(path)) from None
+
+
 def read_pseudo_labels(
     datasets: Sequence[Path] | Path,
     selection: bool = True,
@@ -93,8 +105,6 @@ def read_pseudo_labels(
         BundleBodyError: not a compiled dataset, ``selection=False`` on a dataset stored without
         ``--keep-rejected``, a fraction outside (0, 1], or no frame left.
     """
-    import pyarrow.parquet as pq
-
     from bundlebody.dataset.store import read_summary
 
     if not 0.0 < fraction <= 1.0:
@@ -107,7 +117,7 @@ def read_pseudo_labels(
     counts: list[dict] = []
     for dataset in map(Path, datasets):
         summary = read_summary(dataset)
-        clips = pq.read_table(dataset / "clips.parquet", columns=["video_id", "track_id", "selected"]).to_pylist()
+        clips = _read_table(dataset / "clips.parquet", ["video_id", "track_id", "selected"]).to_pylist()
         rows = [r for r in clips if r["track_id"] >= 0]
         selected = {(r["video_id"], r["track_id"]) for r in rows if r["selected"]}
         kept_all = bool(summary.get("selection", {}).get("keep_rejected", summary.get("settings", {}).get("keep_rejected", False)))
@@ -121,7 +131,7 @@ def read_pseudo_labels(
         stored = 0
         candidates: list[tuple] = []
         for shard in shards:
-            t = pq.read_table(shard, columns=["video_id", "track_id", "observed", "inlier", "keypoints_2d", "keypoints_3d", "shape"])
+            t = _read_table(shard, ["video_id", "track_id", "observed", "inlier", "keypoints_2d", "keypoints_3d", "shape"])
             if t.num_rows == 0:
                 continue
             stored += t.num_rows
