@@ -386,12 +386,12 @@ def test_tracking_recovers_two_people_through_a_missing_frame_and_a_distractor()
     assert got[1] == truth["B"].tolist()
     a = tracks[[t.length for t in tracks].index(29)]
     assert a.indices[10] == -1 and a.first == 0 and a.last == 29
-    # the cost is the sum of step MSEs plus one skip of 100 px -> 100^2 px^2
+    # the cost is the sum of step MSEs plus one skip of 100 px -> 100^2 px^2, in reference px (450 / 800 per image px)
     steps = [
         keypoint_distances(seq.keypoints[s, [a.indices[s]]], seq.keypoints[t, [a.indices[t]]])[0, 0]
         for s, t in zip(a.frames[:-1], a.frames[1:])
     ]
-    assert a.cost == pytest.approx(sum(steps) + 100.0**2)
+    assert a.cost == pytest.approx(sum(steps) * (450 / 800) ** 2 + 100.0**2)
     # tracks never share a detection
     for t in range(seq.num_frames):
         used = [tr.indices[t] for tr in tracks if tr.indices[t] >= 0]
@@ -415,7 +415,7 @@ def test_tracking_skip_penalty_bounds_and_gate():
     for t in range(60):
         x, y = (100 + 5 * t, 200) if t < 30 else (500, 230 + t)  # a 257 px jump at frame 30
         frames.append([(np.c_[shape + [x, y], np.full(17, 0.9)], 0.9)])
-    jumpy = KeypointSequence.from_frames(frames)
+    jumpy = KeypointSequence.from_frames(frames)  # no image size: costs in image px
     assert shortest_path_track(jumpy).length == 60  # 257^2 px^2 is cheaper than 30 skips of 100^2
     gated = track_people(jumpy, max_step_px=150.0, min_length=5)
     assert sorted((t.first, t.last) for t in gated) == [(0, 29), (30, 59)]

@@ -89,3 +89,14 @@ def test_plan_splits_keypoint_inputs_and_records_unreadable_ones(tmp_path):
     whole, _ = plan([tmp_path / "walk.npz"], BuildSettings())
     assert len(whole) == 1 and whole[0].stop is None
     assert BuildSettings(clip_seconds=1.0).hash != BuildSettings().hash == BuildSettings().hash
+
+
+def test_the_settings_hash_covers_the_trackers_version(monkeypatch):
+    """A tracker whose costs changed (issue 18: reference px, gaps of any length) makes other tracks from the
+    same settings, so a resumed build must not reuse the old rows."""
+    from bundlebody.dataset.job import BuildSettings
+    from bundlebody.video import track
+
+    before = BuildSettings().hash
+    monkeypatch.setattr(track, "TRACKER_VERSION", track.TRACKER_VERSION + 1)
+    assert BuildSettings().hash != before

@@ -48,11 +48,13 @@ class BuildSettings:
     overlay: bool = False
 
     def identity(self) -> dict:
-        """What the hash covers: these settings, the bundlebody version, and the model files' fingerprints."""
+        """What the hash covers: these settings, the tracker's and bundlebody's versions, and the model files'
+        fingerprints."""
         from bundlebody.config import settings_dict
         from bundlebody.dataset.inputs import fingerprint
         from bundlebody.init.lifter import default_lifter_path
         from bundlebody.prior.files import default_prior_path
+        from bundlebody.video.track import TRACKER_VERSION
 
         own = {k: v for k, v in asdict(self).items() if k not in ("weights", "solver", "lifter", "prior", "overlay")}
         return {
@@ -60,6 +62,7 @@ class BuildSettings:
             "settings": settings_dict(self.weights, self.solver),
             "lifter": fingerprint(Path(self.lifter) if self.lifter else default_lifter_path()),
             "prior": fingerprint(Path(self.prior) if self.prior else default_prior_path()),
+            "tracker_version": TRACKER_VERSION,
             "bundlebody_version": __version__,
         }
 

@@ -9,11 +9,14 @@ frames are later initialised from the nearest non-skipped frame (:func:`nearest_
 
 **The graph.** Nodes are the detections of every frame, plus a source before frame 0 and a sink after
 the last frame. A path visits at most one detection per frame, in frame order; each frame it does not
-visit is *skipped*. Costs, all in **squared pixels**:
+visit is *skipped*. Costs, all in **squared reference pixels** (the energy's unit: image px times
+``reference_image_size / longest image side``, 450 / 1920 for a 1080p video; see
+:class:`bundlebody.config.EnergyWeights`), so the paper's 100 px -- measured on its ~450-px frames -- means
+the same on every video:
 
 * an edge between detection ``a`` in frame ``s`` and detection ``b`` in frame ``t > s`` costs
   ``MSE(a, b) + (t - s - 1) * skip_cost_px**2``, where ``MSE`` is the mean over the keypoints confident
-  (``conf > min_confidence``) in both of the squared pixel distance ``(dx**2 + dy**2)``; two detections
+  (``conf > min_confidence``) in both of the squared distance ``(dx**2 + dy**2)``; two detections
   with no such keypoint in common are not connected;
 * the source -> (frame ``t``) edge costs ``t * skip_cost_px**2`` (frames ``0 .. t-1`` skipped), the
   (frame ``t``) -> sink edge ``(T - 1 - t) * skip_cost_px**2``; the empty path costs ``T *
@@ -22,23 +25,26 @@ visit is *skipped*. Costs, all in **squared pixels**:
 So the paper's penalty of 100 pixels enters the squared-distance cost as ``100**2 = 10^4 px^2`` per
 skipped frame: skipping one frame costs as much as a step whose keypoints move 100 px (root mean
 square) -- a step that moves more than ``skip_cost_px * sqrt(k + 1)`` is dearer than skipping ``k``
-frames around it. Inside a track at most ``max_skip`` consecutive frames can be skipped (skip edges of
-bounded length: the dynamic programme looks back ``max_skip + 1`` frames); a track may start and end
-anywhere (leading and trailing skips are not bounded). ``max_step_px`` (off by default, as in the
-paper) additionally removes edges whose RMS keypoint distance exceeds it, which stops a track from
-jumping to another person when its own leaves the picture.
+frames around it. As in the paper, a gap may be as long as the clip (``max_skip=None``, the default); an
+integer ``max_skip`` bounds the consecutive frames skipped between two detections of a track. The dynamic
+programme still looks back only as far as a gap can pay: a gap of ``k`` frames costs at least ``k *
+skip_cost_px**2``, so once that exceeds every cost already found for the frame, no earlier frame can win
+(an exact cut, not a heuristic). ``max_step_px`` (off by default, as in the paper) additionally removes
+edges whose RMS keypoint distance (reference px) exceeds it, which stops a track from jumping to another
+person when its own leaves the picture.
 
-**Stray detections.** Leading and trailing skips are free of the ``max_skip`` bound, so a path may pick up
-an isolated detection (another person, a false positive) long before its person appears or after they
-leave, which would stretch the track's span over frames where nobody is there. :func:`prune_strays` cuts
-such ends: while the first (last) *run* of the path -- detections at most ``isolation_gap`` skipped frames
-apart -- has fewer than ``min_run`` detections and is followed (preceded) by a gap of more than
-``isolation_gap`` frames, it is dropped (its detections stay available to other tracks).
+**Stray detections.** A track may start and end anywhere, so a path may pick up an isolated detection
+(another person, a false positive) long before its person appears or after they leave, which would
+stretch the track's span over frames where nobody is there. :func:`prune_strays` cuts such ends: while the
+first (last) *run* of the path -- detections at most ``isolation_gap`` skipped frames apart -- has fewer
+than ``min_run`` detections and is followed (preceded) by a gap of more than ``isolation_gap`` frames, it
+is dropped (its detections stay available to other tracks).
 
 **Several people.** :func:`track_people` finds the best (cheapest) path, prunes its strays, removes its
 detections, and repeats while the next path still has at least ``min_length`` detections (or
 ``max_tracks`` are found).
-Each path is found by dynamic programming over the frames, ``O(T * (max_skip + 1) * P^2 * 17)``.
+Each path is found by dynamic programming over the frames, ``O(T * L * P^2 * 17)`` with ``L`` the frames
+looked back (a few on real video: the cut above).
 """
 
 from __future__ import annotations
@@ -52,13 +58,19 @@ from bundlebody.errors import BundleBodyError
 from bundlebody.frames import nearest_frames
 from bundlebody.io.keypoints import KeypointSequence
 
+TRACKER_VERSION = 2
+"""Bumped whenever the tracker's defaults or costs change what it returns (2: costs in reference px, gaps of any
+length); the data engine's settings hash covers it, so a resumed build never mixes tracks of two versions."""
+
 __all__ = [
+    "TRACKER_VERSION",
     "Track",
     "candidate_detections",
     "fill_skipped",
     "keypoint_distances",
     "nearest_tracked_frames",
     "prune_strays",
+    "reference_scale",
     "shortest_path_track",
     "track_keypoints",
     "track_people",
@@ -73,7 +85,7 @@ class Track:
     Attributes:
         indices: ``(T,)`` int64: the chosen detection (person slot) in each frame, ``-1`` where the
             frame is skipped.
-        cost: the path's total cost in px^2 (step MSEs plus ``skip_cost_px**2`` per skipped frame).
+        cost: the path's total cost in reference px^2 (step MSEs plus ``skip_cost_px**2`` per skipped frame).
     """
 
     indices: np.ndarray
@@ -114,10 +126,10 @@ class Track:
         return int(f[-1]) if f.size else -1
 
 
-def _as_arrays(detections) -> tuple[np.ndarray, np.ndarray]:
-    """KeypointSequence | sequence of Detections -> keypoints (T, P, 17, 3), people (T,)."""
+def _as_arrays(detections) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """KeypointSequence | sequence of Detections -> keypoints (T, P, 17, 3), people (T,), image size or None."""
     if isinstance(detections, KeypointSequence):
-        return detections.keypoints.astype(np.float64), detections.people.astype(np.int64)
+        return detections.keypoints.astype(np.float64), detections.people.astype(np.int64), detections.image_size
     frames = list(detections)
     t = len(frames)
     p = max((len(d) for d in frames), default=0)
@@ -128,7 +140,18 @@ def _as_arrays(detections) -> tuple[np.ndarray, np.ndarray]:
         people[i] = n
         if n:
             kp[i, :n] = d.keypoints
-    return kp, people
+    return kp, people, None
+
+
+def reference_scale(image_size, reference_image_size: float | None = 450.0) -> float:
+    """Reference px per image px: ``reference_image_size / max(image_size)`` (the energy's unit, see
+    :class:`bundlebody.config.EnergyWeights`); 1 when either is None (costs then in image px)."""
+    if image_size is None or reference_image_size is None:
+        return 1.0
+    longest = float(max(float(image_size[0]), float(image_size[1])))
+    if not (np.isfinite(longest) and longest > 0):
+        raise BundleBodyError(f"image size must be positive, got {list(image_size)}", where="tracking")
+    return float(reference_image_size) / longest
 
 
 def keypoint_distances(a: np.ndarray, b: np.ndarray, min_confidence: float = 0.3) -> np.ndarray:
@@ -147,24 +170,29 @@ def keypoint_distances(a: np.ndarray, b: np.ndarray, min_confidence: float = 0.3
 
 
 class _Graph:
-    """The per-clip distances between detections of frames up to ``max_skip + 1`` apart (computed once)."""
+    """Distances between detections of two frames, in reference px^2, computed when the dynamic programme
+    first asks for them and kept for the next track's pass."""
 
-    def __init__(self, kp: np.ndarray, people: np.ndarray, max_skip: int, min_confidence: float, max_step_px):
-        self.kp, self.people, self.max_skip = kp, people, int(max_skip)
+    def __init__(self, kp: np.ndarray, people: np.ndarray, max_skip: int | None, min_confidence: float, max_step_px,
+                 scale: float = 1.0):  # fmt: skip
+        self.kp, self.people = kp, people
+        self.max_skip = None if max_skip is None else int(max_skip)
         self.T = int(people.shape[0])
-        self.dist: dict[tuple[int, int], np.ndarray] = {}
-        gate = None if max_step_px is None else float(max_step_px) ** 2
-        for t in range(self.T):
-            for k in range(1, self.max_skip + 2):
-                s = t - k
-                if s < 0:
-                    break
-                if people[s] == 0 or people[t] == 0:
-                    continue
-                d = keypoint_distances(kp[s, : people[s]], kp[t, : people[t]], min_confidence)
-                if gate is not None:
-                    d = np.where(d > gate, np.inf, d)
-                self.dist[(s, t)] = d
+        self.min_confidence, self.scale2 = float(min_confidence), float(scale) ** 2
+        self.gate = None if max_step_px is None else float(max_step_px) ** 2
+        self._dist: dict[tuple[int, int], np.ndarray] = {}
+
+    def distance(self, s: int, t: int) -> np.ndarray | None:
+        """``(P_s, P_t)`` squared RMS keypoint distance (``inf``: not connected), None if a frame is empty."""
+        if self.people[s] == 0 or self.people[t] == 0:
+            return None
+        d = self._dist.get((s, t))
+        if d is None:
+            d = keypoint_distances(self.kp[s, : self.people[s]], self.kp[t, : self.people[t]], self.min_confidence) * self.scale2
+            if self.gate is not None:
+                d = np.where(d > self.gate, np.inf, d)
+            self._dist[(s, t)] = d
+        return d
 
 
 def _shortest(graph: _Graph, available: list[np.ndarray], skip2: float) -> Track:
@@ -172,17 +200,22 @@ def _shortest(graph: _Graph, available: list[np.ndarray], skip2: float) -> Track
     T = graph.T
     best: list[np.ndarray] = []
     back: list[tuple[np.ndarray, np.ndarray]] = []
+    floor = np.full(T, np.inf)  # floor[s]: the cheapest way to reach any detection of frames 0..s
     for t in range(T):
         n = int(graph.people[t])
         cost = np.full(n, t * skip2)
         prev_t = np.full(n, -1, np.int64)
         prev_j = np.full(n, -1, np.int64)
-        for k in range(1, graph.max_skip + 2):
+        k = 0
+        while n and t - k - 1 >= 0:
+            k += 1
             s = t - k
-            if s < 0:
+            if graph.max_skip is not None and k > graph.max_skip + 1:
                 break
-            d = graph.dist.get((s, t))
-            if d is None:
+            if floor[s] + (k - 1) * skip2 >= cost.max():
+                break  # every edge from frame s or earlier costs at least this: none can win (module docstring)
+            d = graph.distance(s, t)
+            if d is None or not np.isfinite(best[s]).any():
                 continue
             cand = best[s][:, None] + d + (k - 1) * skip2
             j = np.argmin(cand, axis=0)
@@ -194,6 +227,8 @@ def _shortest(graph: _Graph, available: list[np.ndarray], skip2: float) -> Track
         cost = np.where(available[t], cost, np.inf)
         best.append(cost)
         back.append((prev_t, prev_j))
+        here = float(cost.min()) if n else np.inf
+        floor[t] = min(here, floor[t - 1]) if t else here
 
     total, end = T * skip2, None
     for t in range(T):
@@ -243,17 +278,17 @@ def _path_cost(graph: "_Graph", indices: np.ndarray, skip2: float) -> float:
         return graph.T * skip2
     cost = frames[0] * skip2 + (graph.T - 1 - frames[-1]) * skip2
     for s, t in zip(frames[:-1], frames[1:]):
-        d = graph.dist.get((int(s), int(t)))
+        d = graph.distance(int(s), int(t))
         step = float(d[indices[s], indices[t]]) if d is not None else np.inf
         cost += step + (t - s - 1) * skip2
     return float(cost)
 
 
-def _check(skip_cost_px: float, max_skip: int, min_length: int) -> None:
+def _check(skip_cost_px: float, max_skip: int | None, min_length: int) -> None:
     if not (np.isfinite(skip_cost_px) and skip_cost_px > 0):
         raise BundleBodyError(f"skip_cost_px must be a positive number, got {skip_cost_px!r}", where="tracking")
-    if int(max_skip) != max_skip or max_skip < 0:
-        raise BundleBodyError(f"max_skip must be an integer >= 0, got {max_skip!r}", where="tracking")
+    if max_skip is not None and (isinstance(max_skip, bool) or int(max_skip) != max_skip or max_skip < 0):
+        raise BundleBodyError(f"max_skip must be an integer >= 0 or None, got {max_skip!r}", where="tracking")
     if int(min_length) != min_length or min_length < 1:
         raise BundleBodyError(f"min_length must be an integer >= 1, got {min_length!r}", where="tracking")
 
@@ -262,14 +297,18 @@ def shortest_path_track(
     detections: KeypointSequence | Sequence,
     *,
     skip_cost_px: float = 100.0,
-    max_skip: int = 15,
+    max_skip: int | None = None,
     min_confidence: float = 0.3,
     max_step_px: float | None = None,
+    image_size=None,
+    reference_image_size: float | None = 450.0,
 ) -> Track:
-    """The single cheapest track through ``detections`` (a KeypointSequence or per-frame Detections)."""
+    """The single cheapest track through ``detections`` (a KeypointSequence or per-frame Detections); the
+    arguments as :func:`track_people`'s."""
     _check(skip_cost_px, max_skip, 1)
-    kp, people = _as_arrays(detections)
-    graph = _Graph(kp, people, max_skip, min_confidence, max_step_px)
+    kp, people, size = _as_arrays(detections)
+    scale = reference_scale(size if image_size is None else image_size, reference_image_size)
+    graph = _Graph(kp, people, max_skip, min_confidence, max_step_px, scale)
     available = [np.ones(int(n), bool) for n in people]
     return _shortest(graph, available, float(skip_cost_px) ** 2)
 
@@ -278,25 +317,32 @@ def track_people(
     detections: KeypointSequence | Sequence,
     *,
     skip_cost_px: float = 100.0,
-    max_skip: int = 15,
+    max_skip: int | None = None,
     min_confidence: float = 0.3,
     min_length: int = 10,
     max_tracks: int | None = None,
     max_step_px: float | None = None,
     min_run: int = 5,
     isolation_gap: int = 5,
+    image_size=None,
+    reference_image_size: float | None = 450.0,
 ) -> list[Track]:
     """Every person worth tracking: best track, remove its detections, repeat (module docstring).
 
     Args:
         detections: a :class:`KeypointSequence` or a sequence of per-frame ``Detections``.
-        skip_cost_px: the paper's skip penalty in pixels (enters the cost squared, per skipped frame).
-        max_skip: most consecutive frames a track may skip between two of its detections.
+        skip_cost_px: the paper's skip penalty, reference px (enters the cost squared, per skipped frame).
+        max_skip: most consecutive frames a track may skip between two of its detections (None: no bound,
+            as the paper).
         min_confidence: keypoints at or below this confidence do not count in distances.
         min_length: stop when the next best track has fewer detections than this.
         max_tracks: stop after this many tracks (None: no limit).
-        max_step_px: drop steps whose RMS keypoint distance exceeds this (None: no gate, as the paper).
+        max_step_px: drop steps whose RMS keypoint distance exceeds this, reference px (None: no gate, as
+            the paper).
         min_run, isolation_gap: stray pruning (:func:`prune_strays`; ``min_run`` 1 turns it off).
+        image_size: ``(width, height)`` image px (default: the KeypointSequence's own; None and unknown: costs
+            in image px).
+        reference_image_size: the energy's reference size (px) the costs are measured in; None: image px.
     Returns:
         The tracks, cheapest (first found) first; they never share a detection.
     """
@@ -304,8 +350,9 @@ def track_people(
     for name, value in (("min_run", min_run), ("isolation_gap", isolation_gap)):
         if isinstance(value, bool) or int(value) != value or value < 0:
             raise BundleBodyError(f"{name} must be a whole number >= 0, got {value!r}", where="tracking")
-    kp, people = _as_arrays(detections)
-    graph = _Graph(kp, people, max_skip, min_confidence, max_step_px)
+    kp, people, size = _as_arrays(detections)
+    scale = reference_scale(size if image_size is None else image_size, reference_image_size)
+    graph = _Graph(kp, people, max_skip, min_confidence, max_step_px, scale)
     available = [np.ones(int(n), bool) for n in people]
     tracks: list[Track] = []
     while max_tracks is None or len(tracks) < max_tracks:
