@@ -51,7 +51,7 @@ def test_doctor_reports_body_model_and_cache(anny32):
 
 @pytest.mark.parametrize("solver", ["lm", "none"])
 def test_fit_coco_results_writes_the_documented_files(clip, tmp_path, solver):
-    inp = _coco_results(clip, tmp_path / "kp.json", nan_frame=3)
+    inp = _coco_results(clip, tmp_path / "kp.json", extra_person=False, nan_frame=3)
     out = tmp_path / "out"
     result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--solver", solver, "--max-iters", "15", "--quiet"])
     assert result.exit_code == 0, result.output
@@ -69,9 +69,33 @@ def test_fit_coco_results_writes_the_documented_files(clip, tmp_path, solver):
         np.testing.assert_allclose(fits["pose"], fits["pose_init"])
     else:
         assert summary["energy_total"] < summary["initial_energy"]
-    # the higher-scoring person was fitted: the projections sit on the main person, not the bystander
     err = np.abs(fits["keypoints2d"] - clip.keypoints_2d.numpy()).mean()
     assert err < 40
+
+
+@pytest.mark.parametrize("solver", ["lm", "none"])
+def test_a_keypoint_file_with_several_people_is_tracked_like_a_video(clip, tmp_path, solver):
+    """Every person of a multi-person keypoint file is tracked (the paper's shortest paths) and fitted, in the
+    video layout; before, only the highest-scoring person per frame was fitted (issue 18 item 5)."""
+    inp = _coco_results(clip, tmp_path / "kp.json", nan_frame=3)
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--solver", solver, "--max-iters", "15", "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert not (out / "fits.npz").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    T = clip.keypoints_2d.shape[0]
+    assert summary["frames"] == T and len(summary["tracks"]) == 2 and summary["input"] == str(inp)
+    errors = []
+    for row in summary["tracks"]:
+        fits = read_fits(out / row["fits"])
+        assert fits["keypoints3d"].shape == (row["frames"], 17, 3) and row["tracked_frames"] == T
+        errors.append(np.abs(fits["keypoints2d"] - clip.keypoints_2d.numpy()).mean())
+        if solver == "none":
+            np.testing.assert_allclose(fits["pose"], fits["pose_init"])
+    assert min(errors) < 40 < max(errors)  # one track is the main person, the other the small bystander
+    assert (out / "detections.npz").exists()
+    bad = runner.invoke(app, ["fit", str(inp), "--out", str(tmp_path / "o2"), "--init", f"file:{tmp_path / 'x.npz'}", "--quiet"])
+    assert bad.exit_code != 0 and "--init" in bad.output and "people per frame" in bad.output
 
 
 def test_fit_openpose_folder_and_terms(clip, tmp_path):
@@ -147,22 +171,22 @@ def test_wrong_keypoint_count_names_the_file(tmp_path):
     assert result.exit_code != 0 and "bad.json" in result.output
 
 
-def test_fit_kinetics_preset_uses_every_detection(clip, tmp_path):
+def test_fit_kinetics_preset_on_several_people_keeps_each_track_on_its_person(clip, tmp_path):
     inp = _coco_results(clip, tmp_path / "kp.json", extra_person=True)
     out = tmp_path / "out"
-    # the robust energy needs a per-frame initialisation near the person (the paper's HMR): give it one
-    init = tmp_path / "init.npz"
-    np.savez(init, shape=clip.init.shape.numpy(), pose=clip.init.pose.numpy(), camera=clip.init.camera.numpy())
-    result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--preset", "kinetics", "--max-iters", "15",
-                                 "--init", f"file:{init}", "--quiet"])  # fmt: skip
+    result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--preset", "kinetics", "--max-iters", "15", "--quiet"])
     assert result.exit_code == 0, result.output
-    fits = read_fits(out / "fits.npz")
-    # the bystander is a scaled-down copy: every frame must stay matched to the real person
-    seen = clip.confidences.numpy() > 0
-    matched = np.abs(fits["observed2d"][..., :2] - clip.keypoints_2d.numpy())[seen]
-    assert matched.max() < 1e-3
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["preset"] == "kinetics" and summary["settings"]["energy"]["tau_R"] == 50.0
+    assert summary["preset"] == "kinetics" and len(summary["tracks"]) == 2
+    # the bystander is a scaled-down copy; the inner min may only pick detections no other track claims, so
+    # the main person's track stays matched to the main person on every frame
+    seen = clip.confidences.numpy() > 0
+    matched = []
+    for row in summary["tracks"]:
+        fits = read_fits(out / row["fits"])
+        matched.append(np.abs(fits["observed2d"][..., :2] - clip.keypoints_2d.numpy())[seen].max())
+        assert json.loads((out / "tracks" / str(row["id"]) / "summary.json").read_text())["settings"]["energy"]["tau_R"] == 50.0
+    assert min(matched) < 1e-3
 
 
 def test_benchmark_mocap_bad_focal_is_a_one_line_error(shared_data):

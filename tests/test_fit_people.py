@@ -102,3 +102,81 @@ def test_a_non_positive_initial_camera_scale_takes_the_nearest_positive_one():
     assert fixed[:, 0].tolist() == [2.0, 3.0, 3.0, 4.0, 4.0]  # frame 2 from frame 1 (tie: earlier), frame 3 from 4
     ok = BodyParams(init.shape, init.pose, camera.abs().nan_to_num(1.0))
     assert positive_camera_scale(ok) is ok
+
+
+def _spy_fits(monkeypatch):
+    """Record what fit_people hands the real fit_keypoints (which still runs)."""
+    from bundlebody import fit_video as module
+
+    calls = []
+    real = module.fit_keypoints
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, "fit_keypoints", spy)
+    return calls
+
+
+def _with_bystander():
+    """two_people plus a passer-by detected on frames 18-21 only (too short to be tracked: unclaimed)."""
+    from synthetic_people import sequence
+
+    b = [t for t in range(8, 24) if not 14 <= t <= 16]
+    return sequence(24, [dict(frames=range(24), x0=150, dx=4), dict(frames=b, x0=520, dx=-3), dict(frames=range(18, 22), x0=330, dx=0)])
+
+
+def test_no_inner_min_without_its_truncation(anny32, monkeypatch):
+    """The h36m energy (no tau_R, no tau_I) fits each track to its own detections only: an untruncated inner
+    min would let the passer-by pull the fit at full weight (issue 18 item 4). Before, every video fit got
+    the unclaimed detections whatever the preset."""
+    calls = _spy_fits(monkeypatch)
+    fits = fit_people(_with_bystander(), (640.0, 480.0), anny32, PRESETS["h36m"], FAST, focal_px=640.0, min_track_length=5)
+    assert len(fits) == 2 and len(calls) == 2
+    assert all(c["candidates"] is None and c["candidate_inits"] is None for c in calls)
+
+
+def test_the_robust_energy_gets_every_candidate_detection_and_initialisation(anny32, monkeypatch):
+    """With tau_R and tau_I (kinetics) E_R's and E_I's inner mins see the unclaimed passer-by on the track's
+    own frames: its detections, and the initialiser's estimate of it on exactly the frames it is detected."""
+    calls = _spy_fits(monkeypatch)
+    fits = fit_people(_with_bystander(), (640.0, 480.0), anny32, PRESETS["kinetics"], FAST, focal_px=640.0, min_track_length=5)
+    a = next(i for i, f in enumerate(fits) if f.first_frame == 0 and f.fit.frames == 24)
+    call = calls[a]
+    cand = call["candidates"]
+    assert cand is not None and cand.shape[0] == 24
+    seen = (cand[..., 2] > 0).any(-1).sum(1)  # detections offered per frame: A itself, plus the passer-by on 18-21
+    assert seen[18:22].tolist() == [2, 2, 2, 2] and (seen[:18] == 1).all() and (seen[22:] == 1).all()
+    (other,), frames = call["candidate_inits"], call["candidate_init_frames"]
+    assert np.flatnonzero(frames[:, 0].numpy()).tolist() == [18, 19, 20, 21]
+    assert other.pose.shape == fits[a].fit.params.pose.shape
+
+
+def test_e_i_inner_min_takes_the_nearest_initialisation_only_where_it_exists(anny32):
+    """Eq. 11's inner min: in a frame where another person's initial estimate is nearer to the body than the
+    track's own, E_I measures from it; where that person has no estimate, from the track's own."""
+    import torch
+
+    from bundlebody.solve.problem import energy, make_problem
+
+    sequence = _with_bystander()
+    kp = torch.from_numpy(sequence.keypoints[:, 0]).to(torch.float64)
+    from bundlebody.fitting import rest_initialisation
+
+    own = rest_initialisation(anny32, kp)
+    truth = own.to(torch.float64)
+    bent = truth.pose.clone()
+    bent[:, 1:] += 0.4  # the track's own estimate: every bone 0.4 rad off
+    own_init = type(truth)(truth.shape, bent, truth.camera)
+    frames = torch.zeros(24, 1, dtype=torch.bool)
+    frames[[3, 9]] = True
+    w = PRESETS["kinetics"]
+    problem = make_problem(anny32, kp[..., :2], kp[..., 2], own_init, w, (640.0, 480.0), candidate_inits=[truth],
+                           candidate_init_frames=frames)  # fmt: skip
+    e = energy(problem, truth, anny32.keypoint_rig(truth.shape.to(torch.float64)))
+    near = [3, 9]
+    far = [t for t in range(24) if t not in near]
+    assert float(e.initialisation_untruncated[near].abs().max()) < 1e-9  # matched to the exact estimate
+    assert float(e.initialisation_untruncated[far].min()) > 1e-3  # still measured from the bent own estimate
+    torch.testing.assert_close(e.init_3d[far], problem.keypoints_3d_init[far])

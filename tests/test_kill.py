@@ -130,12 +130,12 @@ def test_sigkill_at_each_video_write_step_leaves_the_old_or_the_new_result(clip,
 
 @pytest.mark.parametrize("step", ["fit-npz-written", pytest.param("folder-staged", marks=pytest.mark.slow), "folder-swapped"])
 def test_sigkill_at_each_write_fit_step_leaves_the_old_or_the_new_pair(clip, tmp_path, step):
-    _, two, _ = clip
+    _, _, one = clip  # a one-person keypoint file: fits.npz and summary.json (several people: the video layout)
     out = tmp_path / "fit"
-    first = runner.invoke(app, ["fit", str(two), "--out", str(out), "--solver", "none", "--quiet"])
+    first = runner.invoke(app, ["fit", str(one), "--out", str(out), "--solver", "none", "--quiet"])
     assert first.exit_code == 0, first.output
     before = _snapshot(out)
-    child = _spawn(["fit", str(two), "--out", str(out), "--solver", "none", "--focal", "700", "--quiet"], step)
+    child = _spawn(["fit", str(one), "--out", str(out), "--solver", "none", "--focal", "700", "--quiet"], step)
     _wait_paused(child, step)
     _kill(child)
     after = _snapshot(out)

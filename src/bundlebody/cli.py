@@ -158,7 +158,7 @@ def doctor() -> None:
 @app.command()
 def fit(
     input: Path = typer.Argument(..., help="A video file, or 2D keypoints: COCO results JSON, OpenPose JSON folder, bundlebody npz/JSON."),
-    out: Path = typer.Option(..., "--out", help="Output folder (fits.npz, summary.json; for a video also tracks/, overlay.mp4, ...)."),
+    out: Path = typer.Option(..., "--out", help="Output folder (fits.npz, summary.json; with several people, and for a video, summary.json and tracks/<id>/; a video also overlay.mp4, ...)."),
     solver: str = typer.Option("lm", help="lm | lbfgs | none (none writes the initialisation unchanged)."),
     preset: Optional[str] = typer.Option(None, help="Energy weights from the paper's table: h36m (default) | kinetics (the paper's in-the-wild weights; with the shipped lifter they fit worse, see docs/RESULTS.md)."),
     terms: str = typer.Option("R,P,T", help="Energy terms to use: R (reprojection), P (prior), T (temporal)."),
@@ -173,8 +173,8 @@ def fit(
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
     lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt to initialise with (default: the shipped one; see `bundlebody init train`)."),
 ) -> None:
-    """Fit the body model over a whole clip: a video (every tracked person) or one person's 2D keypoints
-    (the highest-scoring person per frame)."""
+    """Fit the body model over a whole clip: a video or a keypoint file. Every person is tracked (the paper's
+    shortest paths) and fitted; a one-person keypoint file writes OUT/fits.npz, several people OUT/tracks/<id>/."""
     try:
         from bundlebody.fit_video import is_video
 
@@ -317,6 +317,9 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     if max_iters is not None:
         solver_config = replace(solver_config, max_iterations=max_iters)
     sequence = read_keypoints(input)
+    if sequence.max_people > 1:
+        _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_config, init, prior_path, quiet, focal, lifter)
+        return
     keypoints = torch.from_numpy(sequence.best_person()).to(torch.float64)
     if keypoints.shape[0] == 0:
         raise BundleBodyError("the keypoint file has no frames", where=str(input))
@@ -332,11 +335,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
             bar.update(1)
             bar.set_postfix(energy=f"{record.energy:.4g}")
 
-    # The robust energy (tau_R set, e.g. --preset kinetics) matches every frame to the best of its detections.
-    candidates = None
-    if weights.robust and sequence.max_people > 1:
-        candidates = torch.from_numpy(sequence.keypoints).to(torch.float64)
-    result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress, candidates,
+    result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress,
                            focal_px=focal_px)  # fmt: skip
     if bar is not None:
         bar.close()
@@ -346,6 +345,44 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
             f"{result.frames} frames, energy {result.report.initial_energy:.4g} -> {result.energy_total:.4g} "
             f"in {len(result.report.iterations)} iterations ({result.report.seconds:.2f} s); wrote {npz} and {summary}"
         )
+
+
+def _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_config, init, prior_path, quiet, focal, lifter) -> None:
+    """A keypoint file with several people per frame: every person tracked and fitted, as a video's detections."""
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from bundlebody.fit_video import fit_keypoint_people
+    from bundlebody.fitting import rest_initialisation
+    from bundlebody.prior.gmm import GaussianMixture
+
+    if init.startswith("file:"):
+        raise BundleBodyError(f"{input} has up to {sequence.max_people} people per frame; --init file: sets one person's "
+                              "initialisation (use --init lifter or rest)", where="--init")  # fmt: skip
+    if init not in ("lifter", "rest"):
+        raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
+    everyone = torch.from_numpy(sequence.keypoints.reshape(-1, 17, 3)).to(torch.float64)
+    image_size = _image_size(sequence, everyone, input, quiet)
+    focal_px = _focal_px(focal, image_size)
+    body = load_body(quiet)
+    prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    initialise = rest_initialisation if init == "rest" else _lifter_init(lifter)
+    bar = None if quiet else tqdm(desc="fit", unit="track", leave=True)
+
+    def status(stage: str, done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+    summary = fit_keypoint_people(sequence, out, body, weights, image_size, solver_config, prior, preset_name, solver, initialise,
+                                  focal_px, status=status)  # fmt: skip
+    if bar is not None:
+        bar.close()
+    if not quiet:
+        tracked = int(np.sum([row["tracked_frames"] for row in summary["tracks"]]))
+        typer.echo(f"{summary['frames']} frames, up to {sequence.max_people} people per frame, {len(summary['tracks'])} track(s) "
+                   f"({tracked} tracked detections); wrote {out / 'summary.json'} and {out / 'tracks'}/<id>/fits.npz")  # fmt: skip
 
 
 def _focal_px(focal: str, image_size: tuple[float, float]) -> float | None:

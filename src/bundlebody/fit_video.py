@@ -95,20 +95,24 @@ def fit_people(
     focal_px: float | None = None,
     status: Callable[[str, int, int], None] | None = None,
     timings: dict[str, float] | None = None,
+    solver: str = "lm",
 ) -> list[TrackFit]:
     """Track every person of sequence and bundle-adjust each track; writes nothing.
 
     Each track is fitted over its own span (its first to last detection), never over frames before the
     person appears or after they leave. Frames of a gap inside the span (``observed`` False) have no
     observation: they start from the nearest detected frame's initialisation (paper section 4) and are
-    bridged by the temporal terms; the detections other tracks leave unclaimed are offered to the inner
-    min only on the track's own frames. Every returned fit has a positive camera scale on every frame
+    bridged by the temporal terms. With the robust energy (paper section 4) the detections other tracks leave
+    unclaimed are offered, on the track's own frames only, to E_R's inner min when ``tau_R`` truncates it
+    and, through their initialisations, to E_I's when ``tau_I`` does (eq. 10-11); without a truncation
+    there is no inner min (the paper's section 3 energy), so a bystander or a false positive cannot pull a
+    fit at full weight. Every returned fit has a positive camera scale on every frame
     (checked; a :class:`BundleBodyError` names the track otherwise).
 
     ``image_size`` (width, height) px; ``focal_px``: a perspective camera's focal length px (None: weak
     perspective); ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter;
     ``status("fit", done, total)`` reports progress per track; ``timings``, if given, gets ``track_s`` and
-    ``fit_s`` (seconds).
+    ``fit_s`` (seconds); ``solver``: ``lm`` | ``lbfgs`` | ``none`` (:func:`bundlebody.fitting.fit_keypoints`).
     """
     from bundlebody.video.track import candidate_detections, track_keypoints, track_people
 
@@ -121,7 +125,8 @@ def fit_people(
     elif T == 1:
         tracks = _single_frame_tracks(sequence)
     else:
-        tracks = track_people(sequence, min_length=min(min_track_length, T), max_tracks=max_tracks)
+        tracks = track_people(sequence, min_length=min(min_track_length, T), max_tracks=max_tracks, image_size=image_size,
+                              reference_image_size=weights.reference_image_size)  # fmt: skip
     timings["track_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if initialise is None and tracks:
@@ -133,13 +138,16 @@ def fit_people(
         observed = track.indices[span] >= 0
         keypoints = torch.from_numpy(track_keypoints(sequence, track)[span]).to(torch.float64)
         init = initialise(body, keypoints)
-        candidates = None
-        if sequence.max_people > 0:
+        candidates = others = other_frames = None
+        if sequence.max_people > 1 and weights.robust:
             offered = candidate_detections(sequence, tracks, number)[span]
             offered[~observed, :, :, 2] = 0.0  # a gap frame is a gap: no other person's detection stands in for it
-            candidates = torch.from_numpy(offered).to(torch.float64)
-        fit = fit_keypoints(body, keypoints, image_size, weights, "lm", solver_config, init, prior, preset, candidates=candidates,
-                            focal_px=focal_px)  # fmt: skip
+            if weights.tau_R is not None:  # the inner min of E_R only with its truncation (paper eq. 10)
+                candidates = torch.from_numpy(offered).to(torch.float64)
+            if weights.tau_I is not None:  # and of E_I over the other people's initialisations (eq. 11)
+                others, other_frames = _other_initialisations(body, initialise, offered, track.indices[span])
+        fit = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, init, prior, preset, candidates=candidates,
+                            focal_px=focal_px, candidate_inits=others, candidate_init_frames=other_frames)  # fmt: skip
         _check_camera(fit, number, track.first)
         inliers = inlier_frames(fit) & observed
         row = {
@@ -158,6 +166,25 @@ def fit_people(
     report("fit", len(tracks), len(tracks))
     timings["fit_s"] = time.perf_counter() - t0
     return people
+
+
+def _other_initialisations(body: BodyModel, initialise: Callable, offered: np.ndarray, own: np.ndarray):
+    """The per-frame initialisations of the other people a track may be matched to in E_I's inner min (paper
+    eq. 11: ``X~^{t,p}`` for every detection ``p`` of frame ``t``): the initialiser run on each slot of the
+    unclaimed detections ``offered (T, P, 17, 3)`` except the track's own (``own (T,)``, -1 in gaps).
+
+    Returns ``(inits, frames)``: one :class:`BodyParams` per slot that has a detection somewhere, and ``(T,
+    Q)`` bool the frames it estimates somebody in (elsewhere the initialiser filled it from a nearby
+    frame); ``(None, None)`` when nobody else is there."""
+    others = offered.copy()
+    frames = np.flatnonzero(own >= 0)
+    others[frames, own[frames], :, 2] = 0.0
+    present = (others[..., 2] > 0).any(-1)  # (T, P)
+    slots = [q for q in range(others.shape[1]) if present[:, q].any()]
+    if not slots:
+        return None, None
+    inits = [initialise(body, torch.from_numpy(others[:, q]).to(torch.float64)) for q in slots]
+    return inits, torch.from_numpy(present[:, slots])
 
 
 def _check_camera(fit: Fit, number: int, first_frame: int) -> None:
@@ -209,7 +236,6 @@ def fit_video(
     the video's longest side), a focal length in px, or None / ``"none"`` (weak perspective, as the paper).
     """
     from bundlebody.io.atomic import ResultFolder, checkpoint
-    from bundlebody.io.fits import fit_files, write_fit_files
     from bundlebody.video.decode import probe
     from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
 
@@ -243,15 +269,7 @@ def fit_video(
 
         people = fit_people(sequence, image_size, body, weights, solver_config, prior, preset, min_track_length, max_tracks,
                             initialise, focal_px, status=status, timings=timings)  # fmt: skip
-        track_rows = [person.row for person in people]
-        for person in people:
-            try:
-                arrays, text = fit_files(person.fit, body, fps, {"input": str(video), "track": person.row}, person.observed,
-                                         person.first_frame)  # fmt: skip
-            except ValueError as error:
-                raise BundleBodyError(f"track {person.id}: its summary cannot be written ({error}); nothing was written", where=str(out)) from None
-            write_fit_files(staging / "tracks" / f"{person.id}", arrays, text)
-            checkpoint("video-track")
+        track_rows = _write_tracks(staging, people, body, fps, str(video), out)
 
         t0 = time.perf_counter()
         from bundlebody.viz.overlay import render_overlay
@@ -283,6 +301,72 @@ def fit_video(
     return summary
 
 
+def _write_tracks(staging: Path, people: list[TrackFit], body: BodyModel, fps: float | None, source: str, out: Path) -> list[dict]:
+    """Each person's ``tracks/<id>/fits.npz`` and ``summary.json`` into the staging folder; their summary rows."""
+    from bundlebody.io.atomic import checkpoint
+    from bundlebody.io.fits import fit_files, write_fit_files
+
+    for person in people:
+        try:
+            arrays, text = fit_files(person.fit, body, fps, {"input": source, "track": person.row}, person.observed, person.first_frame)
+        except ValueError as error:
+            raise BundleBodyError(f"track {person.id}: its summary cannot be written ({error}); nothing was written", where=str(out)) from None
+        write_fit_files(staging / "tracks" / f"{person.id}", arrays, text)
+        checkpoint("video-track")
+    return [person.row for person in people]
+
+
+KEYPOINT_OUTPUT_NAMES = {"summary.json", "detections.npz", "tracks", "report.html", "view.html"}
+"""What ``fit KEYPOINTS`` writes for a file with several people per frame (the video layout without the video)."""
+
+
+def fit_keypoint_people(
+    sequence: KeypointSequence,
+    out: Path,
+    body: BodyModel,
+    weights: EnergyWeights,
+    image_size: tuple[float, float],
+    solver_config: SolverConfig = SolverConfig(),
+    prior: GaussianMixture | None = None,
+    preset: str = "h36m",
+    solver: str = "lm",
+    initialise: Callable | None = None,
+    focal_px: float | None = None,
+    min_track_length: int = 10,
+    status: Callable[[str, int, int], None] | None = None,
+) -> dict:
+    """A keypoint file with several people per frame, tracked and fitted like a video's detections
+    (:func:`fit_people`) into ``out``: ``summary.json`` (as ``fit VIDEO``'s, without the video's files),
+    ``detections.npz`` (the input, in bundlebody's format) and ``tracks/<id>/``. All or nothing, as
+    :func:`fit_video`. Returns the summary."""
+    from bundlebody.io.atomic import ResultFolder
+    from bundlebody.io.keypoints import write_keypoints
+
+    out = Path(out)
+    timings: dict[str, float] = {}
+    with ResultFolder(out, KEYPOINT_OUTPUT_NAMES, {"tracks": TRACK_NAMES}) as staging:
+        write_keypoints(staging / "detections.npz", sequence)
+        people = fit_people(sequence, image_size, body, weights, solver_config, prior, preset, min_track_length, None, initialise,
+                            focal_px, status=status, timings=timings, solver=solver)  # fmt: skip
+        summary = {
+            "bundlebody_version": __version__,
+            "input": sequence.source,
+            "frames": sequence.num_frames,
+            "fps": sequence.fps,
+            "image_size": list(image_size),
+            "preset": preset,
+            "focal_px": focal_px,
+            "tracks": _write_tracks(staging, people, body, sequence.fps, sequence.source, out),
+            "timings": timings,
+            "detections": "detections.npz",
+        }
+        try:
+            atomic_write_json(staging / "summary.json", summary)
+        except ValueError as error:
+            raise BundleBodyError(f"the summary cannot be written ({error}); nothing was written", where=str(out)) from None
+    return summary
+
+
 def _single_frame_tracks(sequence) -> list:
     """A one-frame video: every detected person is a one-frame track."""
     from bundlebody.video.track import Track
@@ -295,4 +379,4 @@ def is_video(path: Path) -> bool:
     return Path(path).suffix.lower() in {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".ogv"}
 
 
-__all__ = ["TrackFit", "fit_people", "fit_video", "inlier_frames", "is_video"]
+__all__ = ["TrackFit", "fit_keypoint_people", "fit_people", "fit_video", "inlier_frames", "is_video"]

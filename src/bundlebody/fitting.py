@@ -116,10 +116,14 @@ def fit_keypoints(
     progress=None,
     candidates: torch.Tensor | None = None,
     focal_px: float | None = None,
+    candidate_inits: list[BodyParams] | None = None,
+    candidate_init_frames: torch.Tensor | None = None,
 ) -> Fit:
     """Fit one person's clip. ``keypoints (T, 17, 3)`` [x, y, conf] image px (conf 0 = missing).
 
     ``candidates (T, P, 17, 3)``: all detections of each frame, for the robust energy's inner min over people.
+    ``candidate_inits``, ``candidate_init_frames (T, Q)``: the other people's initial estimates, for E_I's
+    inner min (:func:`bundlebody.solve.problem.make_problem`).
     ``focal_px``: project with a perspective camera of this focal length (image px) about the image centre
     (:func:`bundlebody.camera.project`); None: weak perspective, as the paper.
     """
@@ -132,7 +136,7 @@ def fit_keypoints(
         init = rest_initialisation(body, keypoints)
     init = positive_camera_scale(init)
     problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior, candidates=candidates,
-                           focal_px=focal_px)  # fmt: skip
+                           focal_px=focal_px, candidate_inits=candidate_inits, candidate_init_frames=candidate_init_frames)  # fmt: skip
     if solver == "lm":
         params, report = solve_lm(problem, config=solver_config, progress=progress)
     elif solver == "lbfgs":

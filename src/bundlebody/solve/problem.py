@@ -132,14 +132,17 @@ def make_problem(
     candidates: torch.Tensor | None = None,
     candidate_inits: list[BodyParams] | None = None,
     focal_px: float | None = None,
+    candidate_init_frames: torch.Tensor | None = None,
 ) -> Problem:
     """Build a Problem from image-pixel inputs: ``keypoints_2d (T, K, 2)`` px, ``confidences (T, K)``,
     ``init`` with its camera in image px. Missing or non-finite keypoints get confidence 0.
 
     ``candidates (T, P, K, 3)`` [x, y, conf] px: all detections of each frame (zero-padded), for the inner
     min of the robust reprojection term; ``candidate_inits``: further initial estimates whose keypoints
-    enter the inner min of E_I (each with the clip's frames); ``focal_px``: the camera's focal length in image
-    px for perspective projection about the image centre (None: weak perspective)."""
+    enter the inner min of E_I (each with the clip's frames), ``candidate_init_frames (T, Q)`` bool the frames
+    each one is an estimate of somebody in (elsewhere it stands for ``init``; default: every frame);
+    ``focal_px``: the camera's focal length in image px for perspective projection about the image centre
+    (None: weak perspective)."""
     T = keypoints_2d.shape[0]
     if T == 0:
         raise BundleBodyError("the clip has no frames", where="keypoints")
@@ -181,6 +184,12 @@ def make_problem(
         extra = [rig_keypoints(body.keypoint_rig(c.shape.to(torch.float64), "coco17", shape_derivatives=False).to(torch.float64),
                                c.pose.to(torch.float64)) for c in candidate_inits]  # fmt: skip
         cand_3d = torch.stack([X_init, *extra], 1)
+        if candidate_init_frames is not None:
+            mask = torch.as_tensor(candidate_init_frames, dtype=torch.bool)
+            if mask.shape != (T, len(candidate_inits)):
+                raise BundleBodyError(f"candidate_init_frames must be ({T}, {len(candidate_inits)}), got {tuple(mask.shape)}",
+                                      where="candidate_init_frames")  # fmt: skip
+            cand_3d[:, 1:] = torch.where(mask[:, :, None, None], cand_3d[:, 1:], X_init[:, None])
     return Problem(
         body=body,
         keypoints_2d=kp * scale,
