@@ -108,3 +108,23 @@ def test_inlier_frames_is_the_papers_test_whatever_preset_fitted(anny32):
     by_hand = (kp[..., 2, None] * Robust(k.hinge_huber_px, k.hinge_px).value(r)).sum((-1, -2)) < k.tau_R
     assert (inlier_frames(plain) == (by_hand.numpy() & has)).all()
     assert (inlier_frames(plain) == got).all()  # same frames, same projections (solver "none")
+
+
+def test_the_default_2d_robust_function_is_l1_beyond_a_few_pixels(anny32):
+    """The paper's Huber "i.e. L1 error": the default 2D threshold is 3 reference px (chosen by measurement,
+    docs/RESULTS.md "Robust functions"; 10 px before, quadratic over most detector residuals). A frame's E_R at
+    a uniform 8-px error is then 17 x 3 x (8 - 1.5) per axis, not 17 x 8^2 / 2."""
+    clip = _clip(anny32, T=3)
+    w = PRESETS["h36m"]
+    assert w.huber_2d == 3.0 and PRESETS["kinetics"].huber_2d == 3.0
+    shifted = clip.keypoints_2d.clone()
+    problem0 = make_problem(anny32, shifted, clip.confidences.clone().fill_(1.0), clip.truth, w, clip.image_size)
+    rig = anny32.keypoint_rig(clip.truth.shape)
+    x = energy(problem0, clip.truth, rig).keypoints_2d / problem0.pixel_scale  # the truth's own projections, image px
+    offset = 8.0 / problem0.pixel_scale  # 8 reference px along x
+    kp = x.clone()
+    kp[..., 0] += offset
+    problem = make_problem(anny32, kp, torch.ones(kp.shape[:2], dtype=kp.dtype), clip.truth, w, clip.image_size)
+    e = energy(problem, clip.truth, rig)
+    expected = 17 * 3.0 * (8.0 - 1.5)
+    torch.testing.assert_close(e.reprojection_untruncated, torch.full((3,), expected, dtype=torch.float64), rtol=1e-9, atol=1e-9)

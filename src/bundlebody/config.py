@@ -56,10 +56,13 @@ class EnergyWeights:
         lambda_1, lambda_2, lambda_3: temporal weights on 3D keypoints, 2D projections, camera.
         tau_R: outlier truncation of a frame's reprojection energy (robust variant), or None.
         tau_I: outlier truncation of a frame's initialisation energy (robust variant), or None.
-        huber_2d: Huber threshold for 2D residuals, reference px.
-        huber_3d: Huber threshold for 3D residuals, metres.
-        huber_camera: Huber threshold for camera changes, normalised units.
-        huber_shape: Huber threshold for the shape residual, unconstrained units.
+        huber_2d: Huber threshold for 2D residuals (E_R with ``reprojection="huber"``, E_T's 2D term), reference
+            px: 3, the paper's Huber "i.e. L1 error" beyond a few px, chosen on a tuning set of HDM05 clips that
+            no reported figure uses (docs/RESULTS.md, "Robust functions"; 10 before).
+        huber_3d: Huber threshold for 3D residuals (E_I, E_T's 3D term), metres (0.02 and 0.1 measured, no
+            clear gain).
+        huber_camera: Huber threshold for camera changes, normalised units (0.02 to 0.5: no measurable effect).
+        huber_shape: Huber threshold for the shape residual, unconstrained units (0.2 to 5: no measurable effect).
         reprojection: ``"huber"`` (paper §3) or ``"hinge"`` (paper §4: zero below ``hinge_px``, then L1-like).
         hinge_px: the hinge's dead zone, reference px.
         hinge_huber_px: the hinge's quadratic corner after the dead zone, reference px; beyond it the hinge is
@@ -81,7 +84,7 @@ class EnergyWeights:
     lambda_3: float = 2.0
     tau_R: float | None = None
     tau_I: float | None = None
-    huber_2d: float = 10.0
+    huber_2d: float = 3.0
     huber_3d: float = 0.05
     huber_camera: float = 0.1
     huber_shape: float = 1.0

@@ -355,17 +355,20 @@ def evaluate_track(fits: dict, reference_world: NDArray, camera: PinholeCamera, 
 
 
 def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None, status, preset_name: str = "h36m",
-               focal_px: float | None = None) -> dict:  # fmt: skip
-    """``bundlebody fit VIDEO --detections FILE [--preset NAME]`` with the CLI's other defaults (R,P,T, cmu prior)."""
+               focal_px: float | None = None, config: Path | None = None) -> dict:  # fmt: skip
+    """``bundlebody fit VIDEO --detections FILE [--preset NAME] [--config TOML]`` with the CLI's other defaults
+    (R,P,T, cmu prior)."""
     from bundlebody.body.anny import AnnyBody
-    from bundlebody.config import SolverConfig, preset
+    from bundlebody.config import SolverConfig, load_settings, preset
     from bundlebody.fit_video import fit_video
     from bundlebody.prior.files import load_pose_prior
 
-    weights = preset(preset_name).with_terms("R,P,T")
+    weights, solver = preset(preset_name).with_terms("R,P,T"), SolverConfig()
+    if config is not None:
+        weights, solver = load_settings(config, weights, solver)
     if status:
         status(f"fitting {video} (cam01, {preset_name}) into {out}")
-    return fit_video(video, out, AnnyBody(), weights, SolverConfig(), load_pose_prior("cmu"), preset_name, detections,
+    return fit_video(video, out, AnnyBody(), weights, solver, load_pose_prior("cmu"), preset_name, detections,
                      max_frames=max_frames, focal=focal_px)  # fmt: skip
 
 
@@ -379,6 +382,7 @@ def run_check(
     preset: str = "h36m",
     focal: str = "auto",
     status: Callable[[str], None] | None = None,
+    config: Path | None = None,
 ) -> dict:
     """Run the check on one demo clip (``"single"`` or ``"multi"``); caches in ``work/<clip>``.
 
@@ -387,7 +391,7 @@ def run_check(
     ``preset``: the energy weights of the cam01 fit (``bundlebody fit VIDEO --preset``).
     ``focal``: its camera, as ``bundlebody fit VIDEO --focal`` (``"auto"``: perspective with the video's
     longest side as focal length; ``"none"``: weak perspective; px), or ``"calibrated"`` (cam01's calibrated
-    focal length).
+    focal length). ``config``: a settings TOML for the fit (``bundlebody fit --config``; cached apart, by its name).
 
     Returns a JSON-ready dict: the reference's quality (``reference``), per track scores (``tracks``) and
     the clip's pooled scores (``clip``: per-frame errors pooled over matched tracks), in mm and px.
@@ -411,10 +415,10 @@ def run_check(
     reference = triangulate_people(sequences, cameras)
 
     focal_px = float(cameras[0].K[0, 0]) if focal == "calibrated" else resolve_focal(focal, sizes[0])
-    name = f"fit_{preset}_f{focal}" + ("" if max_frames is None else f"_{max_frames}")
+    name = f"fit_{preset}_f{focal}" + ("" if max_frames is None else f"_{max_frames}") + ("" if config is None else f"_{Path(config).stem}")
     fit_dir = work / name
     if refit or not (fit_dir / "summary.json").exists():
-        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status, preset, focal_px)
+        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status, preset, focal_px, config)
     summary = json.loads((fit_dir / "summary.json").read_text())
 
     tracks = []
