@@ -15,9 +15,9 @@ from dataclasses import dataclass
 REASONS = ("selected", "crowded", "short", "E_norm", "failed", "no people")
 """Every value of ``clips.parquet``'s ``reason`` column."""
 
-DEFAULT_ENORM_THRESHOLD = 0.58
+DEFAULT_ENORM_THRESHOLD = 0.47
 """Default E_norm threshold (energy per metre of 3D keypoint motion), calibrated on held-out mocap clips with
-in-the-wild corruptions (docs/RESULTS.md, "E_norm calibration")."""
+in-the-wild corruptions (docs/RESULTS.md, "E_norm calibration"; 0.465 with the 3-px Huber, 0.58 before)."""
 
 
 @dataclass(frozen=True)
