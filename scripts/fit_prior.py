@@ -23,7 +23,7 @@ def main() -> None:
     torch.set_num_threads(1)
     from bundlebody.body.anny import AnnyBody
     from bundlebody.prior.fit import build_priors, plot_samples
-    from bundlebody.prior.gmm import GaussianMixture
+    from bundlebody.prior.files import load_gaussian_mixture
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mocap", type=Path, default=ROOT.parent / "shared" / "data" / "mocap")
@@ -33,7 +33,7 @@ def main() -> None:
     args = parser.parse_args()
     body = AnnyBody(dtype=torch.float64)
     summary = build_priors(args.mocap, args.out, body=body, use_cache=not args.no_cache)
-    plot_samples(GaussianMixture.load(args.out / "pose_prior_cmu.npz"), body, args.plot)
+    plot_samples(load_gaussian_mixture(args.out / "pose_prior_cmu.npz"), body, args.plot)
     print(json.dumps(summary, indent=1))
 
 

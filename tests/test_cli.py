@@ -193,3 +193,12 @@ def test_benchmark_mocap_bad_focal_is_a_one_line_error(shared_data):
     seq = shared_data / "mocap" / "npz" / "hdm05" / "HDM_dg_squat1Reps_027_120.npz"
     result = CliRunner().invoke(app, ["benchmark", "mocap", str(seq), "--focal", "wide", "--quiet"])
     assert result.exit_code == 2 and "--focal" in result.output and "wide" in result.output
+
+
+def test_stage_times_line_adds_up_the_stages():
+    from bundlebody.cli import stage_times
+
+    line = stage_times({"detect_s": 48.0, "track_s": 0.25, "fit_s": 10.5, "render_s": 21.25}, 100)
+    assert line.startswith("stages: detect 48.0 s, track 0.2 s, fit 10.5 s, render 21.2 s")
+    assert "total 80.0 s, 1.2 frames/s" in line and "model loading not counted" in line
+    assert "frames/s" not in stage_times({"track_s": 0.0}, 0)

@@ -18,7 +18,7 @@ from bundlebody.config import PRESETS, EnergyWeights, SolverConfig, load_setting
 from bundlebody.energy import terms
 from bundlebody.energy.robust import Robust
 from bundlebody.errors import BundleBodyError
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.solve.problem import TERM_NAMES, BodyParams, energy, make_problem
 
 f64 = torch.float64

@@ -42,6 +42,16 @@ def test_fit_video_writes_the_documented_layout(multi_person, tmp_path_factory):
     from test_real_clips import check_result
 
     check_result(out, tmp_path_factory.mktemp("readers"))
+    # --no-overlay: the same fit, nothing drawn; the summary names no picture; the stage line is printed
+    again = tmp_path_factory.mktemp("no-overlay")
+    result = runner.invoke(app, ["fit", str(multi_person), "--out", str(again), "--max-frames", "12", "--max-iters", "15",
+                                 "--detections", str(out / "detections.npz"), "--no-overlay"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    plain = json.loads((again / "summary.json").read_text())
+    assert plain["overlay"] is None and plain["contact_sheet"] is None and "render_s" not in plain["timings"]
+    assert not (again / "overlay.mp4").exists() and not (again / "contact_sheet.png").exists()
+    assert [t["tracked_frames"] for t in plain["tracks"]] == [t["tracked_frames"] for t in summary["tracks"]]
+    assert "stages: detect" in result.output and "frames/s" in result.output and "render" not in result.output.split("stages:")[1]
 
 
 def test_not_a_video_gives_a_one_line_error(tmp_path):

@@ -9,7 +9,8 @@ from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
 from bundlebody.errors import BundleBodyError
-from bundlebody.prior.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.energy.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.prior.files import load_gaussian_mixture, save_gaussian_mixture
 
 
 def _random_spd(D: int, g: torch.Generator, scale: float = 1.0) -> torch.Tensor:
@@ -132,8 +133,8 @@ def test_fit_needs_enough_samples() -> None:
 def test_save_load_round_trip(tmp_path) -> None:
     mix, *_ = _mixture(G=3, D=6, seed=11)
     path = tmp_path / "sub" / "prior.npz"
-    mix.save(path)
-    back = GaussianMixture.load(path)
+    save_gaussian_mixture(mix, path)
+    back = load_gaussian_mixture(path)
     for name in ("log_weights", "means", "precision_cholesky"):
         torch.testing.assert_close(getattr(back, name), getattr(mix, name), rtol=0, atol=0)
         assert getattr(back, name).dtype == torch.float64
@@ -146,7 +147,7 @@ def test_save_load_round_trip(tmp_path) -> None:
 def test_load_missing_file_names_it(tmp_path) -> None:
     path = tmp_path / "nope.npz"
     with pytest.raises(BundleBodyError) as info:
-        GaussianMixture.load(path)
+        load_gaussian_mixture(path)
     assert str(path) in str(info.value)
     assert info.value.where == str(path)
 
@@ -155,18 +156,18 @@ def test_load_corrupt_file_names_it(tmp_path) -> None:
     path = tmp_path / "corrupt.npz"
     path.write_bytes(b"this is not an npz file at all \x00\x01\x02")
     with pytest.raises(BundleBodyError) as info:
-        GaussianMixture.load(path)
+        load_gaussian_mixture(path)
     assert str(path) in str(info.value)
 
 
 def test_load_truncated_file_names_it(tmp_path) -> None:
     mix, *_ = _mixture()
     good = tmp_path / "good.npz"
-    mix.save(good)
+    save_gaussian_mixture(mix, good)
     path = tmp_path / "truncated.npz"
     path.write_bytes(good.read_bytes()[:-40])
     with pytest.raises(BundleBodyError) as info:
-        GaussianMixture.load(path)
+        load_gaussian_mixture(path)
     assert str(path) in str(info.value)
 
 
@@ -182,7 +183,7 @@ def test_load_missing_key_names_file_and_key(tmp_path, missing: str) -> None:
     path = tmp_path / f"no_{missing}.npz"
     np.savez(path, **arrays)
     with pytest.raises(BundleBodyError) as info:
-        GaussianMixture.load(path)
+        load_gaussian_mixture(path)
     assert str(path) in str(info.value)
     assert repr(missing) in str(info.value)
 
@@ -199,5 +200,5 @@ def test_load_inconsistent_shapes_names_file(tmp_path, bad: str) -> None:
     arrays[bad] = np.zeros(3)  # wrong length / a 1-D means
     np.savez(path, **arrays)
     with pytest.raises(BundleBodyError) as info:
-        GaussianMixture.load(path)
+        load_gaussian_mixture(path)
     assert str(path) in str(info.value)

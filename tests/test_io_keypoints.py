@@ -428,3 +428,18 @@ def test_failed_keypoint_write_keeps_old_file(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         write_keypoints_npz(path, _sequence(fps=30))
     assert path.read_bytes() == before and _no_temp_files(tmp_path)
+
+
+def test_frame_size_is_the_files_or_the_extent_of_everyone():
+    kp = np.zeros((2, 2, 17, 3))
+    kp[0, 0, :, :2], kp[0, 0, :, 2] = 100.0, 0.9
+    kp[1, 1, :, :2], kp[1, 1, :, 2] = (300.0, 200.0), 0.9  # a second person further out
+    kp[1, 1, 3, :2] = (5000.0, 5000.0)  # a keypoint with confidence 0 does not count
+    kp[1, 1, 3, 2] = 0.0
+    seq = KeypointSequence(kp, np.full((2, 2), 0.9), np.array([1, 2]), source="k.json")
+    assert seq.frame_size() == pytest.approx((300 * 1.05 + 1, 200 * 1.05 + 1))
+    sized = KeypointSequence(kp, np.full((2, 2), 0.9), np.array([1, 2]), image_size=np.array([640, 480]))
+    assert sized.frame_size() == (640.0, 480.0)
+    empty = KeypointSequence(np.zeros((2, 1, 17, 3)), np.zeros((2, 1)), np.array([1, 1]), source="k.json")
+    with pytest.raises(BundleBodyError, match="k.json.*non-zero confidence"):
+        empty.frame_size()

@@ -9,7 +9,7 @@ import torch
 
 from bundlebody.body.rotations import rotvec_to_rotmat
 from bundlebody.config import PRESETS
-from bundlebody.prior.gmm import fit_gaussian_mixture
+from bundlebody.energy.gmm import fit_gaussian_mixture
 from bundlebody.solve import lm
 
 

@@ -92,7 +92,7 @@ def test_supported_fit_puts_no_component_on_a_handful_of_frames():
     and plain EM keeps a component of weight 0.005 on them (what the rt2 corpus gave: 3 and 16 frames);
     the split move moves that component onto the data."""
     from bundlebody.prior.fit import fit_supported_mixture
-    from bundlebody.prior.gmm import fit_gaussian_mixture
+    from bundlebody.energy.gmm import fit_gaussian_mixture
 
     g = torch.Generator().manual_seed(0)
     x = torch.cat([

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from bundlebody.prior.files import PRIOR_FILES, default_prior_path, load_pose_prior
-from bundlebody.prior.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.energy.gmm import GaussianMixture, fit_gaussian_mixture
 from bundlebody.prior.health import (
     ComponentFigures,
     check_figures,

@@ -172,6 +172,7 @@ def fit(
     focal: Optional[str] = typer.Option(None, "--focal", help="Camera: auto (perspective, focal length = the image's longest side; default for videos) | none (weak perspective, as the paper; default for keypoint files) | a focal length in px."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
     lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt to initialise with (default: the shipped one; see `bundlebody init train`)."),
+    no_overlay: bool = typer.Option(False, "--no-overlay", help="Video input: skip drawing overlay.mp4 and contact_sheet.png (rendering is a large part of a run)."),
 ) -> None:
     """Fit the body model over a whole clip: a video or a keypoint file. Every person is tracked (the paper's
     shortest paths) and fitted; a one-person keypoint file writes OUT/fits.npz, several people OUT/tracks/<id>/."""
@@ -184,7 +185,7 @@ def fit(
         if is_video(input):
             backend = _video_backend(backend, detections)
             _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend, focal or "auto",
-                       lifter=lifter)  # fmt: skip
+                       lifter=lifter, overlay=not no_overlay)  # fmt: skip
         else:
             if backend is not None:
                 raise BundleBodyError("--backend picks the detector for a video; this input is keypoints already", where="--backend")
@@ -256,14 +257,14 @@ def _video_backend(backend: str | None, detections: Path | None) -> str:
 
 
 def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose", focal="auto",
-               lifter=None) -> None:
+               lifter=None, overlay=True) -> None:
     from dataclasses import replace
 
     from tqdm import tqdm
 
     from bundlebody.config import SolverConfig, load_settings, preset
     from bundlebody.fit_video import fit_video
-    from bundlebody.prior.gmm import GaussianMixture
+    from bundlebody.prior.files import load_gaussian_mixture
 
     if not video.exists():
         raise BundleBodyError("video not found", where=str(video))
@@ -274,7 +275,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
     if max_iters is not None:
         solver_config = replace(solver_config, max_iterations=max_iters)
     body = load_body(quiet)
-    prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    prior = load_gaussian_mixture(prior_path) if prior_path is not None else _default_prior(body, quiet)
     bars: dict = {}
 
     def status(stage: str, done: int, total: int) -> None:
@@ -290,12 +291,22 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar.update(done - bar.n)
 
     summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
-                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter))  # fmt: skip
+                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter), overlay=overlay)  # fmt: skip
     for bar in bars.values():
         bar.close()
     if not quiet:
-        typer.echo(f"{summary['frames']} frames, {len(summary['tracks'])} track(s); wrote {out / 'summary.json'}, "
-                   f"{out / 'overlay.mp4'}, {out / 'contact_sheet.png'}")  # fmt: skip
+        pictures = f", {out / 'overlay.mp4'}, {out / 'contact_sheet.png'}" if overlay else " (no overlay: --no-overlay)"
+        typer.echo(f"{summary['frames']} frames, {len(summary['tracks'])} track(s); wrote {out / 'summary.json'}{pictures}")
+        typer.echo(stage_times(summary["timings"], summary["frames"]))
+
+
+def stage_times(timings: dict, frames: int) -> str:
+    """One line of seconds per stage (``summary.json``'s ``timings``) and the frames per second they add up to."""
+    names = [("detect_s", "detect"), ("track_s", "track"), ("fit_s", "fit"), ("render_s", "render")]
+    parts = [f"{label} {timings[key]:.1f} s" for key, label in names if key in timings]
+    total = sum(timings[key] for key, _ in names if key in timings)
+    rate = f", {frames / total:.1f} frames/s" if total > 0 and frames else ""
+    return f"stages: {', '.join(parts)} (total {total:.1f} s{rate}; model loading not counted)"
 
 
 def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet, focal="none", lifter=None) -> None:
@@ -308,7 +319,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     from bundlebody.fitting import fit_keypoints
     from bundlebody.io.fits import write_fit
     from bundlebody.io.keypoints import read_keypoints
-    from bundlebody.prior.gmm import GaussianMixture
+    from bundlebody.prior.files import load_gaussian_mixture
 
     weights = preset(preset_name).with_terms(terms)
     solver_config = SolverConfig()
@@ -323,10 +334,10 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     keypoints = torch.from_numpy(sequence.best_person()).to(torch.float64)
     if keypoints.shape[0] == 0:
         raise BundleBodyError("the keypoint file has no frames", where=str(input))
-    image_size = _image_size(sequence, keypoints, input, quiet)
+    image_size = _image_size(sequence, input, quiet)
     focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
-    prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    prior = load_gaussian_mixture(prior_path) if prior_path is not None else _default_prior(body, quiet)
     start = _initialisation(init, body, keypoints, lifter)
     bar = None if quiet else tqdm(total=solver_config.max_iterations, desc=f"{solver} iterations", unit="it", leave=False)
 
@@ -350,23 +361,21 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
 def _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_config, init, prior_path, quiet, focal, lifter) -> None:
     """A keypoint file with several people per frame: every person tracked and fitted, as a video's detections."""
     import numpy as np
-    import torch
     from tqdm import tqdm
 
     from bundlebody.fit_video import fit_keypoint_people
     from bundlebody.fitting import rest_initialisation
-    from bundlebody.prior.gmm import GaussianMixture
+    from bundlebody.prior.files import load_gaussian_mixture
 
     if init.startswith("file:"):
         raise BundleBodyError(f"{input} has up to {sequence.max_people} people per frame; --init file: sets one person's "
                               "initialisation (use --init lifter or rest)", where="--init")  # fmt: skip
     if init not in ("lifter", "rest"):
         raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
-    everyone = torch.from_numpy(sequence.keypoints.reshape(-1, 17, 3)).to(torch.float64)
-    image_size = _image_size(sequence, everyone, input, quiet)
+    image_size = _image_size(sequence, input, quiet)
     focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
-    prior = GaussianMixture.load(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    prior = load_gaussian_mixture(prior_path) if prior_path is not None else _default_prior(body, quiet)
     initialise = rest_initialisation if init == "rest" else _lifter_init(lifter)
     bar = None if quiet else tqdm(desc="fit", unit="track", leave=True)
 
@@ -395,15 +404,10 @@ def _focal_px(focal: str, image_size: tuple[float, float]) -> float | None:
         raise BundleBodyError(str(error), where="--focal") from None
 
 
-def _image_size(sequence, keypoints, input, quiet) -> tuple[float, float]:
-    if sequence.image_size is not None:
-        return float(sequence.image_size[0]), float(sequence.image_size[1])
-    seen = keypoints[..., 2] > 0
-    if not bool(seen.any()):
-        raise BundleBodyError("no keypoint has a non-zero confidence", where=str(input))
-    xy = keypoints[..., :2][seen]
-    size = (float(xy[:, 0].max()) * 1.05 + 1.0, float(xy[:, 1].max()) * 1.05 + 1.0)
-    if not quiet:
+def _image_size(sequence, input, quiet) -> tuple[float, float]:
+    """The frame size (``KeypointSequence.frame_size``), with a note when it is guessed from the keypoints."""
+    size = sequence.frame_size()
+    if sequence.image_size is None and not quiet:
         typer.echo(f"note: {input} gives no image size; using {size[0]:.0f} x {size[1]:.0f} px from the keypoints' extent", err=True)
     return size
 

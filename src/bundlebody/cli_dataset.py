@@ -64,9 +64,9 @@ def build(
 
             load_lifter(lifter)
         if prior is not None:
-            from bundlebody.prior.gmm import GaussianMixture
+            from bundlebody.prior.files import load_gaussian_mixture
 
-            GaussianMixture.load(prior)
+            load_gaussian_mixture(prior)
         try:
             rule = SelectionRule(max_people, min_track_frames, DEFAULT_ENORM_THRESHOLD if enorm_threshold is None else enorm_threshold)
         except ValueError as error:

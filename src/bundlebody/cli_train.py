@@ -68,12 +68,12 @@ def prior_fit(
 
         from bundlebody.body.anny import AnnyBody
         from bundlebody.prior.fit import build_priors, plot_samples
-        from bundlebody.prior.gmm import GaussianMixture
+        from bundlebody.prior.files import load_gaussian_mixture
 
         mocap_dir = _mocap(mocap)
         body = AnnyBody(dtype=torch.float64)
         summary = build_priors(mocap_dir, out, body=body, use_cache=not no_cache)
-        plot_samples(GaussianMixture.load(Path(out) / "pose_prior_cmu.npz"), body, plot)
+        plot_samples(load_gaussian_mixture(Path(out) / "pose_prior_cmu.npz"), body, plot)
     except BundleBodyError as error:
         _fail(error)
     typer.echo(json.dumps(summary, indent=1))

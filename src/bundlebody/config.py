@@ -19,6 +19,12 @@ MAX_SETTINGS_BYTES = 1_000_000
 _POSITIVE_WEIGHTS = {"huber_2d", "huber_3d", "huber_camera", "huber_shape", "hinge_huber_px", "reference_image_size"}
 
 
+def cache_root() -> Path:
+    """bundlebody's one cache folder: ``$BUNDLEBODY_CACHE_DIR``, default ``~/.cache/bundlebody`` (created on
+    demand by whoever writes into it: Anny's model data, the detector models, retargeted mocap)."""
+    return Path(os.environ.get("BUNDLEBODY_CACHE_DIR", Path.home() / ".cache" / "bundlebody"))
+
+
 def _real(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 

@@ -36,7 +36,7 @@ from bundlebody.energy.terms import reprojection_energy
 from bundlebody.fitting import Fit, fit_keypoints
 from bundlebody.io.atomic import atomic_write_json
 from bundlebody.io.keypoints import KeypointSequence
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.video.track import Track
 
 def inlier_frames(fit: Fit) -> np.ndarray:
@@ -221,6 +221,7 @@ def fit_video(
     status: Callable[[str, int, int], None] | None = None,
     max_frames: int | None = None,
     focal: str | float | None = "auto",
+    overlay: bool = True,
 ) -> dict:
     """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
 
@@ -234,6 +235,7 @@ def fit_video(
     ``max_frames``: only the video's first frames.
     ``focal``: the camera (:func:`bundlebody.camera.resolve_focal`): ``"auto"`` (perspective, focal length
     the video's longest side), a focal length in px, or None / ``"none"`` (weak perspective, as the paper).
+    ``overlay``: False skips drawing ``overlay.mp4`` and ``contact_sheet.png`` (the summary then names neither).
     """
     from bundlebody.io.atomic import ResultFolder, checkpoint
     from bundlebody.video.decode import probe
@@ -271,14 +273,15 @@ def fit_video(
                             initialise, focal_px, status=status, timings=timings)  # fmt: skip
         track_rows = _write_tracks(staging, people, body, fps, str(video), out)
 
-        t0 = time.perf_counter()
-        from bundlebody.viz.overlay import render_overlay
+        if overlay:
+            t0 = time.perf_counter()
+            from bundlebody.viz.overlay import render_overlay
 
-        render_overlay(video, staging / "overlay.mp4", staging / "contact_sheet.png", [p.fit.keypoints_2d.numpy() for p in people],
-                       [p.observed for p in people], fps=fps or 30.0, progress=lambda i: report("render", i + 1, T),
-                       first_frames=[p.first_frame for p in people], frames=T)  # fmt: skip
-        timings["render_s"] = time.perf_counter() - t0
-        checkpoint("video-overlay")
+            render_overlay(video, staging / "overlay.mp4", staging / "contact_sheet.png", [p.fit.keypoints_2d.numpy() for p in people],
+                           [p.observed for p in people], fps=fps or 30.0, progress=lambda i: report("render", i + 1, T),
+                           first_frames=[p.first_frame for p in people], frames=T)  # fmt: skip
+            timings["render_s"] = time.perf_counter() - t0
+            checkpoint("video-overlay")
         summary = {
             "bundlebody_version": __version__,
             "video": str(video),
@@ -290,8 +293,8 @@ def fit_video(
             "tracks": track_rows,
             "timings": timings,
             "detections": "detections.npz",
-            "overlay": "overlay.mp4",
-            "contact_sheet": "contact_sheet.png",
+            "overlay": "overlay.mp4" if overlay else None,
+            "contact_sheet": "contact_sheet.png" if overlay else None,
         }
         try:
             atomic_write_json(staging / "summary.json", summary)

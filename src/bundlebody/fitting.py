@@ -14,7 +14,7 @@ from bundlebody.body.rig import rig_keypoints
 from bundlebody.camera import fit_weak_perspective
 from bundlebody.config import EnergyWeights, SolverConfig
 from bundlebody.errors import BundleBodyError
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.solve.lm import SolveReport, solve_lm
 from bundlebody.solve.problem import BodyParams, Problem, energy, make_problem, nearest_valid_frames
 from bundlebody.energy.terms import trajectory_length

@@ -2,7 +2,7 @@
 that takes more than 20 s) fails.
 
 Readers: COCO results JSON, OpenPose folders, bundlebody keypoint npz and JSON, TOML settings, pose prior
-npz (``GaussianMixture.load``), fits npz (``io.fits.read_fits``). Inputs are mutations of real, valid files
+npz (``prior.files.load_gaussian_mixture``), fits npz (``io.fits.read_fits``). Inputs are mutations of real, valid files
 (``fuzz_inputs``). The default suite runs a bounded Hypothesis search per reader (a few seconds each); the
 ``slow`` tests run a seeded mutator for ``BUNDLEBODY_FUZZ_SECONDS`` (default 60) per reader and print how
 many inputs they tried::
@@ -40,7 +40,8 @@ from bundlebody.io.keypoints import (
     read_openpose_folder,
     write_keypoints_npz,
 )
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.energy.gmm import GaussianMixture
+from bundlebody.prior.files import load_gaussian_mixture, save_gaussian_mixture
 
 SECONDS_PER_INPUT = 20
 
@@ -106,7 +107,7 @@ def seeds(tmp_path_factory):
     L = torch.linalg.cholesky(torch.eye(D, dtype=torch.float64) * 4 + 0.1 * torch.ones(D, D, dtype=torch.float64))
     mix = GaussianMixture(torch.log(torch.tensor([0.3, 0.7], dtype=torch.float64)), torch.randn(G, D, generator=g, dtype=torch.float64),
                           L.expand(G, D, D).clone(), bones=("b0", "b1"), provenance="fuzz seed")  # fmt: skip
-    mix.save(folder / "p.npz")
+    save_gaussian_mixture(mix, folder / "p.npz")
     return {"keypoints": _npz_arrays(folder / "k.npz"), "prior": _npz_arrays(folder / "p.npz")}
 
 
@@ -161,7 +162,7 @@ def _case(name: str, rng: random.Random, folder: Path, arrays: dict) -> tuple:
         "keypoints_json": (read_keypoints_json, "k.json", lambda: fz.own_json(rng)),
         "keypoints_npz": (read_keypoints_npz, "k.npz", lambda: fz.mutate_npz(rng, arrays["keypoints"])),
         "settings": (_settings, "s.toml", lambda: fz.toml_settings(rng)),
-        "prior": (GaussianMixture.load, "p.npz", lambda: fz.mutate_npz(rng, arrays["prior"])),
+        "prior": (load_gaussian_mixture, "p.npz", lambda: fz.mutate_npz(rng, arrays["prior"])),
         "fits": (_fits, "fits.npz", lambda: fz.mutate_npz(rng, arrays["fits"])),
     }
     reader, filename, make = makers[name]

@@ -1,4 +1,4 @@
-"""Hostile pose prior files (``--prior``, ``GaussianMixture.load``, issue 14): one-line errors naming the
+"""Hostile pose prior files (``--prior``, ``load_gaussian_mixture``, issue 14): one-line errors naming the
 file and the key, checked before large arrays are read."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import torch
 
 from bundlebody.errors import BundleBodyError
 from bundlebody.prior.files import default_prior_path, load_pose_prior
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.prior.files import load_gaussian_mixture
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,7 @@ def shipped() -> dict[str, np.ndarray]:
 
 def _error(path, *fragments) -> str:
     with pytest.raises(BundleBodyError) as info:
-        GaussianMixture.load(path)
+        load_gaussian_mixture(path)
     message = str(info.value)
     assert "\n" not in message and str(path) in message, message
     for fragment in fragments:

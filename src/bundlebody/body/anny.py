@@ -28,7 +28,8 @@ import torch
 from bundlebody.body.model import COCO17_NAMES, STD17_NAMES, BodyOutput, KeypointRig
 from bundlebody.body.rig import LbsRigInputs, build_keypoint_rig
 from bundlebody.body.rotations import rotvec_to_rotmat
-from bundlebody.body.anny_cache import anny_cache_dir, anny_cache_ready, cache_root, configure_anny_cache
+from bundlebody.body.anny_cache import anny_cache_dir, anny_cache_ready, configure_anny_cache
+from bundlebody.config import cache_root
 from bundlebody.errors import BundleBodyError
 
 log = logging.getLogger(__name__)

@@ -10,13 +10,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from bundlebody.config import cache_root
+
 ANNY_DATA_VERSION = "v14"
 _KEEP_PREFIX = "build_compact_model_data_"
-
-
-def cache_root() -> Path:
-    """bundlebody's cache folder (created on demand)."""
-    return Path(os.environ.get("BUNDLEBODY_CACHE_DIR", Path.home() / ".cache" / "bundlebody"))
 
 
 def anny_cache_dir() -> Path:

@@ -102,15 +102,6 @@ def _models(prior: str | None):
     return body, load_pose_prior(prior or "cmu")
 
 
-def infer_image_size(keypoints: np.ndarray) -> tuple[float, float]:
-    """An image size for keypoints without one: their extent plus 5% (``keypoints (..., 17, 3)`` px)."""
-    seen = keypoints[..., 2] > 0
-    if not bool(seen.any()):
-        raise BundleBodyError("no keypoint has a non-zero confidence", where="keypoints")
-    xy = keypoints[..., :2][seen]
-    return float(xy[:, 0].max()) * 1.05 + 1.0, float(xy[:, 1].max()) * 1.05 + 1.0
-
-
 def _base_row(clip: Clip, settings: BuildSettings) -> dict:
     return {
         "video_id": clip.video_id, "source": str(clip.input.path), "fingerprint": clip.input.fingerprint, "kind": clip.input.kind,
@@ -174,10 +165,7 @@ def _run_clip(clip: Clip, settings: BuildSettings, began: float) -> ClipResult:
     T = sequence.num_frames
     if clip.stop is None:
         row["clip_stop"] = clip.start + T
-    if sequence.image_size is not None:
-        image_size = (float(sequence.image_size[0]), float(sequence.image_size[1]))
-    else:
-        image_size = infer_image_size(sequence.keypoints)
+    image_size = sequence.frame_size()
     fps = float(sequence.fps) if sequence.fps else float("nan")
     max_people = int(sequence.people.max()) if T else 0
     row.update(max_people=max_people, fps=fps, image_width=image_size[0], image_height=image_size[1], decode_detect_s=detect_s)
@@ -287,4 +275,4 @@ def _test_hook(clip: Clip) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-__all__ = ["BuildSettings", "ClipResult", "failure", "infer_image_size", "result_key", "run_clip"]
+__all__ = ["BuildSettings", "ClipResult", "failure", "result_key", "run_clip"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 
 from bundlebody.energy.robust import Robust
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.energy.gmm import GaussianMixture
 
 
 def reprojection_energy(

@@ -30,7 +30,7 @@ from bundlebody.eval.observations import DetectorNoise, detector_observations, g
 from bundlebody.fitting import fit_keypoints
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import camera_targets, retarget
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.solve.problem import BodyParams
 
 ROWS: tuple[str, ...] = ("init", "E_R", "E_R+E_P", "E_R+E_P+E_T")

@@ -58,6 +58,7 @@ __all__ = [
     "associate_frame",
     "cached_detections",
     "clip_cameras",
+    "clip_reference",
     "evaluate_track",
     "match_reference",
     "run_check",
@@ -372,6 +373,30 @@ def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None,
                      max_frames=max_frames, focal=focal_px)  # fmt: skip
 
 
+def clip_reference(clip: str, work: Path, data_root: Path | None = None, max_frames: int | None = None,
+                   status: Callable[[str], None] | None = None):  # fmt: skip
+    """A demo clip's 4-view reference (steps 1-3 of the module docstring), detections cached in ``work/<clip>``.
+
+    Returns ``(folder, videos, detections_dir, cameras, sizes, reference)``: the clip's folder, its four
+    videos, the cache of their detections, their cameras (:class:`PinholeCamera`) and ``(width, height)`` px, and the
+    triangulated :class:`Reference`."""
+    from bundlebody.video.decode import probe
+
+    if clip not in CLIPS:
+        raise BundleBodyError(f"unknown clip {clip!r} (have {', '.join(CLIPS)})", where="--clip")
+    folder = (data_root or default_data_root()) / CLIPS[clip]
+    if not folder.exists():
+        raise BundleBodyError("Pose2Sim demo folder not found", where=str(folder))
+    work = Path(work) / clip
+    videos = [folder / "videos" / f"{v}.mp4" for v in VIEWS]
+    det_dir = work / ("detections" if max_frames is None else f"detections_{max_frames}")
+    sequences = [cached_detections(video, det_dir / f"{v}.npz", status=status, stop=max_frames) for v, video in zip(VIEWS, videos)]
+    infos = [probe(video) for video in videos]
+    sizes = [(int(i.width), int(i.height)) for i in infos]
+    cameras = clip_cameras(folder, sizes)
+    return folder, videos, det_dir, cameras, sizes, triangulate_people(sequences, cameras)
+
+
 def run_check(
     clip: str,
     work: Path,
@@ -398,21 +423,8 @@ def run_check(
     """
     import json
 
-    from bundlebody.video.decode import probe
-
-    if clip not in CLIPS:
-        raise BundleBodyError(f"unknown clip {clip!r} (have {', '.join(CLIPS)})", where="--clip")
-    folder = (data_root or default_data_root()) / CLIPS[clip]
-    if not folder.exists():
-        raise BundleBodyError("Pose2Sim demo folder not found", where=str(folder))
+    folder, videos, det_dir, cameras, sizes, reference = clip_reference(clip, work, data_root, max_frames, status)
     work = Path(work) / clip
-    videos = [folder / "videos" / f"{v}.mp4" for v in VIEWS]
-    det_dir = work / ("detections" if max_frames is None else f"detections_{max_frames}")
-    sequences = [cached_detections(video, det_dir / f"{v}.npz", status=status, stop=max_frames) for v, video in zip(VIEWS, videos)]
-    infos = [probe(video) for video in videos]
-    sizes = [(int(i.width), int(i.height)) for i in infos]
-    cameras = clip_cameras(folder, sizes)
-    reference = triangulate_people(sequences, cameras)
 
     focal_px = float(cameras[0].K[0, 0]) if focal == "calibrated" else resolve_focal(focal, sizes[0])
     name = f"fit_{preset}_f{focal}" + ("" if max_frames is None else f"_{max_frames}") + ("" if config is None else f"_{Path(config).stem}")

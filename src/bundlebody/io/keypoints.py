@@ -388,6 +388,17 @@ class KeypointSequence:
         index[self.people == 0] = -1
         return index
 
+    def frame_size(self) -> tuple[float, float]:
+        """``(width, height)`` px: ``image_size`` when the file gave one, else the keypoints' extent plus 5%
+        (every person, every frame). Raises a BundleBodyError naming the source if no keypoint is seen."""
+        if self.image_size is not None:
+            return float(self.image_size[0]), float(self.image_size[1])
+        seen = self.keypoints[..., 2] > 0
+        if not bool(seen.any()):
+            raise BundleBodyError("no keypoint has a non-zero confidence", where=self.source or "keypoints")
+        xy = self.keypoints[..., :2][seen].astype(np.float64)
+        return float(xy[:, 0].max()) * 1.05 + 1.0, float(xy[:, 1].max()) * 1.05 + 1.0
+
     def best_person(self) -> np.ndarray:
         """``(T, 17, 3)`` float32 keypoints of the highest-scoring person per frame; zeros where nobody."""
         index = self.best_person_index()

@@ -31,12 +31,13 @@ import numpy as np
 import torch
 
 from bundlebody.body.anny import ANNY_OPTIMISED_BONES
-from bundlebody.body.anny_cache import cache_root
+from bundlebody.config import cache_root
 from bundlebody.body.model import STD17_NAMES
+from bundlebody.energy.gmm import GaussianMixture, expectation_maximisation, fit_gaussian_mixture
 from bundlebody.errors import BundleBodyError
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import CORE15_STD17, Retargeted, retarget
-from bundlebody.prior.gmm import GaussianMixture, expectation_maximisation, fit_gaussian_mixture
+from bundlebody.prior.files import save_gaussian_mixture
 from bundlebody.prior.health import MIN_FRAMES, MIN_WEIGHT, PriorHealth, prior_health, single_gaussian
 
 log = logging.getLogger(__name__)
@@ -402,7 +403,7 @@ def build_priors(
         text = provenance_text(title, licence, train, held, len(x), check, health)
         mix = GaussianMixture(mix.log_weights, mix.means, mix.precision_cholesky, bones=bones, provenance=text)
         out_dir.mkdir(parents=True, exist_ok=True)
-        mix.save(out_dir / f"{stem}.npz")
+        save_gaussian_mixture(mix, out_dir / f"{stem}.npz")
         (out_dir / f"{stem}.txt").write_text(text)
         summary["priors"][stem] = {"train_frames": len(x), "held_out_frames": len(xh), "nll": check,
                                    "health": health.summary(), "healthy": health.healthy}  # fmt: skip

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import torch
 
-from bundlebody.prior.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.energy.gmm import GaussianMixture, fit_gaussian_mixture
 
 MIN_WEIGHT = 0.02
 MIN_FRAMES = 50.0

@@ -22,7 +22,7 @@ from bundlebody.energy import terms
 from bundlebody.energy.robust import Robust
 from bundlebody.errors import BundleBodyError
 from bundlebody.frames import nearest_frames
-from bundlebody.prior.gmm import GaussianMixture
+from bundlebody.energy.gmm import GaussianMixture
 
 TERM_NAMES = ("E_R", "E_I", "E_J", "E_T3d", "E_T2d", "E_Tcam")
 """Per-frame energy terms, in the order they are reported."""

@@ -70,7 +70,7 @@ from typing import Sequence
 import numpy as np
 
 from bundlebody.errors import BundleBodyError
-from bundlebody.video.detect import Detections
+from bundlebody.video.detections import Detections
 
 __all__ = [
     "BLAZEPOSE_TO_COCO17",

@@ -9,7 +9,7 @@ wheel on PyPI** -- the last release that bundles them -- and never from a model 
 On first use :func:`blazepose_model_files` runs ``python -m pip download --no-deps mediapipe==0.10.21``
 (one fixed wheel, ``cp311 manylinux_2_28_x86_64``, 35.6 MB, whatever the local platform: the model files
 are the same in every wheel) into a temporary folder, extracts the two files into
-``<cache>/models/mediapipe-0.10.21/`` (``<cache>`` is :func:`bundlebody.body.anny_cache.cache_root`,
+``<cache>/models/mediapipe-0.10.21/`` (``<cache>`` is :func:`bundlebody.config.cache_root`,
 ``$BUNDLEBODY_CACHE_DIR`` or ``~/.cache/bundlebody``), checks their size and SHA-256 and deletes the wheel.
 mediapipe itself is never installed (it needs numpy < 2).
 
@@ -34,7 +34,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from bundlebody.body.anny_cache import cache_root
+from bundlebody.config import cache_root
 from bundlebody.errors import BundleBodyError
 from bundlebody.io.atomic import atomic_write_bytes
 

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from bundlebody.errors import BundleBodyError
-from bundlebody.video.detect import NUM_KEYPOINTS, Detections
+from bundlebody.video.detections import NUM_KEYPOINTS, Detections
 
 __all__ = ["AGPL_NOTICE", "INSTALL_HINT", "YoloPoseDetector", "yolo_available", "yolo_weights_path"]
 
