@@ -33,3 +33,28 @@ def test_gap_frames_are_drawn_faded_and_dashed():
     colour = solid[solid.sum(-1) > 0].max(0)
     assert not (faded == colour).all(-1).any()  # never in the observed frames' colour
     assert not draw_skeletons(frame, [None]).any()
+
+
+def test_the_overlay_is_drawn_at_its_output_size_with_the_skeleton_scaled(tmp_path):
+    """``max_side`` scales the frames down (never up) and the fitted points with them; a fast x264 preset."""
+    import av
+
+    from synthetic_people import write_video
+
+    from bundlebody.video.decode import iter_frames
+    from bundlebody.viz.overlay import render_overlay
+
+    video = write_video(tmp_path / "v.mp4", 6, size=(640, 480))
+    points = np.repeat(person(320, 260)[None, :, :2], 6, 0)
+    out = tmp_path / "o.mp4"
+    render_overlay(video, out, tmp_path / "s.png", [points], [np.ones(6, bool)], fps=10, max_side=320)
+    with av.open(str(out)) as container:
+        stream = container.streams.video[0]
+        assert (stream.codec_context.width, stream.codec_context.height) == (320, 240)
+    frame = next(iter(iter_frames(out)))
+    x, y = (points[0, 11] + points[0, 12]) / 4  # the hips' midpoint at half size
+    patch = frame[int(y) - 3 : int(y) + 4, int(x) - 3 : int(x) + 4].astype(int)
+    assert (patch[..., 0] - patch[..., 2]).max() > 60  # the first track's red is there
+    render_overlay(video, out, tmp_path / "s.png", [points], [np.ones(6, bool)], fps=10, max_side=4000)
+    with av.open(str(out)) as container:
+        assert container.streams.video[0].codec_context.width == 640  # never scaled up

@@ -29,10 +29,8 @@ import torch
 from bundlebody._version import __version__
 from bundlebody.body.model import BodyModel
 from bundlebody.camera import resolve_focal
-from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
+from bundlebody.config import EnergyWeights, SolverConfig
 from bundlebody.errors import BundleBodyError
-from bundlebody.energy.robust import Robust
-from bundlebody.energy.terms import reprojection_energy
 from bundlebody.fitting import Fit, fit_keypoints
 from bundlebody.io.atomic import atomic_write_json
 from bundlebody.io.keypoints import KeypointSequence
@@ -40,22 +38,10 @@ from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.video.track import Track
 
 def inlier_frames(fit: Fit) -> np.ndarray:
-    """``(T,)`` bool: frames with a detection whose fitted reprojection error passes the paper's in-the-wild
-    test (section 4): the error ``e_R`` as the robust variant measures it (per coordinate the hinge, zero
-    below ``hinge_px`` reference px, then L1; confidence-weighted; summed over keypoints) is below ``tau_R``.
+    """``(T,)`` bool: the paper's inlier test on a fit (:func:`bundlebody.dataset.selection.inlier_mask`)."""
+    from bundlebody.dataset.selection import inlier_mask
 
-    A fit made with the robust energy is tested with its own settings (then ``E_R = lambda_R min(e_R,
-    tau_R)``, so this is "E_R not truncated"); any other fit with the ``kinetics`` preset's (5 px, tau_R =
-    50), so every video summary selects frames by the same rule whichever weights fitted them.
-    """
-    w = fit.weights if fit.weights.tau_R is not None else PRESETS["kinetics"]
-    assert w.tau_R is not None
-    scale = w.reference_image_size / float(max(fit.image_size))
-    rho = Robust(w.hinge_huber_px, w.hinge_px) if w.reprojection == "hinge" else Robust(w.huber_2d)
-    observed = fit.observed_2d.to(torch.float64)
-    e_r = reprojection_energy(fit.keypoints_2d.to(torch.float64) * scale, observed[..., :2] * scale, observed[..., 2], 1.0, rho)
-    seen = (observed[..., 2] > 0).any(-1)
-    return (seen & (e_r < w.tau_R)).numpy()
+    return inlier_mask(fit.keypoints_2d.numpy(), fit.observed_2d.numpy(), fit.image_size, fit.weights)
 
 
 @dataclass(frozen=True)

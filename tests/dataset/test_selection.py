@@ -80,3 +80,25 @@ def test_compile_selects_shards_and_counts(tmp_path, settings):
     store.prepare(out)
     assert not list(store.results_dir(out).glob(".staging-*"))
     assert store.read_summary(out)["generation"] == again.summary["generation"]
+
+
+def test_inlier_mask_is_the_papers_hinge_test_in_reference_pixels():
+    """e_R: per coordinate 0 below 5 reference px, then L1 (after a 1-px quadratic corner), confidence-weighted,
+    summed over keypoints; an inlier is a frame with a detection and e_R < tau_R = 50."""
+    import numpy as np
+
+    from bundlebody.config import PRESETS
+    from bundlebody.dataset.selection import inlier_mask
+
+    T, size = 4, (900.0, 600.0)  # 2 image px per reference px
+    fitted = np.full((T, 17, 2), 300.0)
+    observed = np.concatenate([fitted, np.ones((T, 17, 1))], -1)
+    # frame 0 exact; frame 1 one keypoint 20 reference px off in x: e = 20 - 5 - 0.5 = 14.5; frame 2 every
+    # keypoint 8 reference px off: 17 x 2.5 = 42.5 (inlier); frame 3: no detection
+    observed[1, 0, 0] += 40.0
+    observed[2, :, 0] += 16.0
+    observed[3, :, 2] = 0.0
+    assert inlier_mask(fitted, observed, size).tolist() == [True, True, True, False]
+    observed[2, :, 0] += 2.0  # 9 reference px: 17 x 3.5 = 59.5 > 50
+    assert inlier_mask(fitted, observed, size).tolist() == [True, True, False, False]
+    assert inlier_mask(fitted, observed, size, PRESETS["h36m"]).tolist() == [True, True, False, False]  # not robust: kinetics' test

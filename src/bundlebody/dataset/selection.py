@@ -4,13 +4,21 @@ A clip is *crowded* when some frame has more than ``max_people`` detections (the
 with more than 6 people; crowded clips are not fitted at all). A track is *short* below ``min_track_frames``
 tracked frames. Otherwise it is selected when its E_norm (eq. 9: total energy over the 3D trajectory
 length; every term is >= 0, E_J being measured from the prior's floor) is at most ``enorm_threshold``.
-Inside a selected track, the training frames are its inlier frames (``bundlebody.fit_video.inlier_frames``).
+Inside a selected track, the training frames are its inlier frames (:func:`inlier_mask`, the paper's test;
+``fit_video`` and the report use it too).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bundlebody.config import PRESETS, EnergyWeights
+from bundlebody.energy.robust import Robust
+from bundlebody.energy.terms import reprojection_energy
 
 REASONS = ("selected", "crowded", "short", "E_norm", "failed", "no people")
 """Every value of ``clips.parquet``'s ``reason`` column."""
@@ -48,4 +56,27 @@ class SelectionRule:
         return "selected"
 
 
-__all__ = ["DEFAULT_ENORM_THRESHOLD", "REASONS", "SelectionRule"]
+def inlier_mask(keypoints_2d, observed_2d, image_size: tuple[float, float], weights: EnergyWeights | None = None) -> np.ndarray:
+    """``(T,)`` bool: frames with a detection whose fitted reprojection error passes the paper's in-the-wild
+    test (sections 4 and 5.2): the error ``e_R`` as the robust variant measures it (per coordinate the hinge,
+    zero below ``hinge_px`` reference px, then L1; confidence-weighted; summed over keypoints) is below
+    ``tau_R``.
+
+    ``keypoints_2d (T, 17, 2)`` the fit's projections, ``observed_2d (T, 17, 3)`` the detections it fitted
+    ``[x, y, conf]``, both image px; ``image_size (width, height)`` px. ``weights`` with ``tau_R`` set (the
+    robust energy) test with their own settings (then ``E_R = lambda_R min(e_R, tau_R)``, so this is "E_R not
+    truncated"); any other weights, or None, with the ``kinetics`` preset's (5 px, tau_R = 50), so every
+    track is selected by the same rule whichever weights fitted it.
+    """
+    w = weights if weights is not None and weights.tau_R is not None else PRESETS["kinetics"]
+    assert w.tau_R is not None
+    scale = w.reference_image_size / float(max(image_size))
+    rho = Robust(w.hinge_huber_px, w.hinge_px) if w.reprojection == "hinge" else Robust(w.huber_2d)
+    fitted = torch.as_tensor(np.asarray(keypoints_2d, np.float64))
+    observed = torch.as_tensor(np.asarray(observed_2d, np.float64))
+    e_r = reprojection_energy(fitted * scale, observed[..., :2] * scale, observed[..., 2], 1.0, rho)
+    seen = (observed[..., 2] > 0).any(-1)
+    return (seen & (e_r < w.tau_R)).numpy()
+
+
+__all__ = ["DEFAULT_ENORM_THRESHOLD", "REASONS", "SelectionRule", "inlier_mask"]

@@ -13,6 +13,11 @@ from PIL import Image, ImageDraw
 from bundlebody.io.atomic import atomic_write_bytes
 from bundlebody.viz.plots import COCO17_EDGES
 
+MAX_SIDE = 1280
+"""Default longest side of the overlay video, px: a 1080 x 1920 video is drawn at 724 x 1280."""
+ENCODER_PRESET = "veryfast"
+"""Default x264 preset: 2-3x faster than x264's ``medium`` at a similar file size (benchmarks/overlay_speed.py)."""
+
 COLOURS = ((230, 57, 70), (29, 120, 220), (40, 167, 69), (255, 159, 28), (142, 68, 173), (23, 190, 207))
 
 
@@ -75,6 +80,8 @@ def render_overlay(
     progress: Callable[[int], None] | None = None,
     first_frames: Sequence[int] | None = None,
     frames: int | None = None,
+    max_side: int | None = MAX_SIDE,
+    preset: str | None = ENCODER_PRESET,
 ) -> None:
     """Write ``out_video`` (H.264 or MPEG-4, yuv420p) and ``out_sheet`` (PNG grid) atomically.
 
@@ -82,6 +89,8 @@ def render_overlay(
     frame ``first_frames[k]`` (default 0); nothing of track k is drawn outside it. ``tracks_observed[k]``
     ``(T_k,)`` bool (or ``(T_k, 17)`` confidences): frames with a detection; the others (gaps) are drawn
     dashed and faded. ``frames``: the video frames to write (default: up to the last track's end, or all).
+    ``max_side``: the overlay's longest side, px (frames are scaled down to it, never up; None: the video's
+    size); ``preset``: the H.264 encoder's speed preset (None: the encoder's default, ``medium``).
     """
     import av
 
@@ -95,16 +104,21 @@ def render_overlay(
     T = int(frames)
     wanted = set(np.linspace(0, max(T - 1, 0), num=min(sheet_frames, max(T, 1))).round().astype(int).tolist())
     thumbs: list[np.ndarray] = []
-    width, height = info.width - info.width % 2, info.height - info.height % 2  # yuv420p needs even sizes
+    scale = 1.0 if max_side is None else min(1.0, float(max_side) / max(info.width, info.height, 1))
+    size = (max(2, round(info.width * scale)), max(2, round(info.height * scale)))
+    width, height = size[0] - size[0] % 2, size[1] - size[1] % 2  # yuv420p needs even sizes
     tmp = out_video.with_name(f".{out_video.name}.{os.getpid()}.tmp.mp4")
     out_video.parent.mkdir(parents=True, exist_ok=True)
     try:
         with av.open(str(tmp), "w") as container:
-            stream = _video_stream(container, fps, width, height)
+            stream = _video_stream(container, fps, width, height, preset)
             for t, frame in enumerate(iter_frames(video)):
                 if T and t >= T:
                     break
+                if scale < 1.0:
+                    frame = np.asarray(Image.fromarray(frame).resize(size, Image.BILINEAR))
                 skeletons, seen = skeletons_at(t, tracks_2d, observed, first_frames)
+                skeletons = [None if k is None else k * scale for k in skeletons]
                 drawn = draw_skeletons(frame, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)), observed=seen)[:height, :width]
                 for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(drawn), format="rgb24")):
                     container.mux(packet)
@@ -121,7 +135,7 @@ def render_overlay(
     atomic_write_bytes(out_sheet, _sheet_png(thumbs))
 
 
-def _video_stream(container, fps: float, width: int, height: int):
+def _video_stream(container, fps: float, width: int, height: int, preset: str | None = None):
     from fractions import Fraction
 
     rate = Fraction(fps).limit_denominator(1000) if fps and fps > 0 else Fraction(30)
@@ -131,6 +145,8 @@ def _video_stream(container, fps: float, width: int, height: int):
         except Exception:  # the codec is not in this FFmpeg build
             continue
         stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        if preset is not None and stream.codec_context.name == "libx264":
+            stream.options = {"preset": preset}
         return stream
     raise RuntimeError("no H.264 or MPEG-4 encoder in this FFmpeg build")
 

@@ -11,9 +11,9 @@ Each section holds, from the fits file (``bundlebody.io.fits``) and the ``summar
 * **per-frame energy terms**: every ``energy_<term>`` array (E_R, E_I, E_J, E_T3d, E_T2d, E_Tcam) and
   their total, one small plot each;
 * **inlier frames**: the robust variant (paper §4) truncates a frame's unweighted reprojection error
-  ``e_R`` at ``tau_R`` and stores ``E_R = lambda_R min(e_R, tau_R)``, so a frame is an inlier when
-  ``E_R / lambda_R < tau_R`` (outliers sit exactly at the cap). A video track fitted without ``tau_R``
-  shows the paper's test applied to its result, from its summary (``fit_video.inlier_frames``); other fits
+  ``e_R`` at ``tau_R`` and stores ``E_R = lambda_R min(e_R, tau_R)``; a frame with a detection is an inlier
+  when ``e_R < tau_R`` (:func:`bundlebody.dataset.selection.inlier_mask`, the one rule: outliers sit at the
+  cap). A video track fitted without ``tau_R`` shows the same test applied to its result, from its summary; other fits
   whose settings have no ``tau_R`` (the default h36m preset) have no inlier test: the report says so and
   shows ``e_R`` alone;
 * **reprojection error** in pixels per frame (mean over the detections with confidence > 0) and the
@@ -43,6 +43,7 @@ from typing import Sequence
 import numpy as np
 
 from bundlebody._version import __version__
+from bundlebody.dataset.selection import inlier_mask
 from bundlebody.errors import BundleBodyError
 from bundlebody.io.atomic import atomic_write_text
 from bundlebody.io.fits import read_fits
@@ -278,6 +279,19 @@ def _table(rows: list[tuple[str, object]]) -> str:
     return f'<table class="facts">{cells}</table>'
 
 
+def _weights(energy_settings: dict, path: Path):
+    """The fit's energy weights from its stored settings (the fields this bundlebody knows), or a one-line error."""
+    from dataclasses import fields
+
+    from bundlebody.config import EnergyWeights
+
+    known = {f.name for f in fields(EnergyWeights)}
+    try:
+        return EnergyWeights(**{k: v for k, v in energy_settings.items() if k in known})
+    except (BundleBodyError, TypeError) as error:
+        raise BundleBodyError(f"its energy settings are not valid ({error})", where=str(path)) from None
+
+
 def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
     """The HTML section of one fits file, and its row of the index table."""
     data = read_fits(path)
@@ -340,7 +354,7 @@ def fit_section(path: Path, anchor: str) -> tuple[str, dict]:
         inlier_text = f"tau_R = {tau_r:g}, but lambda_R is unknown or 0, so e_R = E_R / lambda_R cannot be compared with it."
         inlier_count = None
     else:
-        inlier = e_r < float(tau_r) * (1 - 1e-9)
+        inlier = inlier_mask(fitted, observed, (float(image_size[0]), float(image_size[1])), _weights(energy_settings, path))
         inlier_count = int(inlier.sum())
         outliers = frames[~inlier]
         listed = ", ".join(str(int(f)) for f in outliers[:40]) + (" ..." if len(outliers) > 40 else "")
