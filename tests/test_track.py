@@ -135,3 +135,14 @@ def test_the_look_back_cut_is_exact(seed):
     scale2 = (450 / 640) ** 2
     brute = _brute_force_cost(seq.keypoints.astype(np.float64), seq.people, skip**2, scale2)
     assert track.cost == pytest.approx(brute, rel=1e-12)
+
+
+def test_videos_bridge_gaps_of_up_to_ten_seconds():
+    """fit_people bounds a gap at MAX_GAP_SECONDS (the paper's clips are 10 s: unbounded there) so a long
+    video's programme does not look back to its start from every frame."""
+    from bundlebody.video.track import MAX_GAP_SECONDS, gap_frames
+
+    assert MAX_GAP_SECONDS == 10.0 and gap_frames(30.0) == 300 and gap_frames(None) is None and gap_frames(float("nan")) is None
+    seq = sequence(60, [dict(frames=[*range(10), *range(25, 60)], x0=100, dx=1)], fps=1.0)  # missed for 15 s
+    assert len(track_people(seq, min_length=5)) == 1
+    assert len(track_people(seq, min_length=5, max_skip=gap_frames(seq.fps))) == 2

@@ -172,6 +172,7 @@ def fit(
     focal: Optional[str] = typer.Option(None, "--focal", help="Camera: auto (perspective, focal length = the image's longest side; default for videos) | none (weak perspective, as the paper; default for keypoint files) | a focal length in px."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
     lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt to initialise with (default: the shipped one; see `bundlebody init train`)."),
+    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="Video input, blazepose: the person detector on every N-th frame, people followed by their landmarks in between (default 1: every frame; 5 detects about 2x faster, see docs/RESULTS.md)."),
     no_overlay: bool = typer.Option(False, "--no-overlay", help="Video input: skip drawing overlay.mp4 and contact_sheet.png (rendering is a large part of a run)."),
 ) -> None:
     """Fit the body model over a whole clip: a video or a keypoint file. Every person is tracked (the paper's
@@ -184,11 +185,15 @@ def fit(
         _check_lifter(lifter, init)
         if is_video(input):
             backend = _video_backend(backend, detections)
+            if detect_every is not None and (backend != "blazepose" or detections is not None):
+                raise BundleBodyError("--detect-every sets BlazePose's detector; it needs --backend blazepose and no --detections",
+                                      where="--detect-every")  # fmt: skip
             _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend, focal or "auto",
-                       lifter=lifter, overlay=not no_overlay)  # fmt: skip
+                       lifter=lifter, overlay=not no_overlay, detect_every=detect_every)  # fmt: skip
         else:
-            if backend is not None:
-                raise BundleBodyError("--backend picks the detector for a video; this input is keypoints already", where="--backend")
+            if backend is not None or detect_every is not None:
+                raise BundleBodyError("--backend and --detect-every set the detector for a video; this input is keypoints already",
+                                      where="--backend" if backend is not None else "--detect-every")  # fmt: skip
             _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet, focal or "none", lifter=lifter)
     except BundleBodyError as error:
         _fail(error)
@@ -257,7 +262,7 @@ def _video_backend(backend: str | None, detections: Path | None) -> str:
 
 
 def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose", focal="auto",
-               lifter=None, overlay=True) -> None:
+               lifter=None, overlay=True, detect_every=None) -> None:
     from dataclasses import replace
 
     from tqdm import tqdm
@@ -291,7 +296,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar.update(done - bar.n)
 
     summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
-                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter), overlay=overlay)  # fmt: skip
+                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter), overlay=overlay, detect_every=detect_every)  # fmt: skip
     for bar in bars.values():
         bar.close()
     if not quiet:
@@ -661,13 +666,14 @@ def detect(
     stop: Optional[int] = typer.Option(None, "--stop", help="Stop before this frame (default: the end)."),
     tiles: str = typer.Option("default", "--tiles", help="Detector tiles for small people: default (0.6) | small (0.6,0.35) | none | comma-separated fractions of the short side."),
     propagate: bool = typer.Option(False, "--propagate", help="Also re-run the landmark model where people were in the previous frame."),
+    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="blazepose: run the person detector on every N-th frame, following people by their landmarks in between (default 1: every frame; 5 detects about 2x faster, see docs/RESULTS.md)."),
     min_score: Optional[float] = typer.Option(None, "--min-score", help="Detector score threshold (default: 0.5 blazepose, 0.25 yolo)."),
     imgsz: Optional[int] = typer.Option(None, "--imgsz", help="yolo only: network input size, px (default 640; 1280 finds small people, ~4x slower)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Detect people's 2D COCO-17 keypoints in every frame of a video and write them once, for `bundlebody fit`."""
     try:
-        _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet, imgsz)
+        _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet, imgsz, detect_every)
     except BundleBodyError as error:
         _fail(error)
     except OSError as error:  # e.g. the output folder became unwritable during the run
@@ -686,7 +692,7 @@ def _detect_tiles(tiles: str):
         raise BundleBodyError(f"expected default | small | none | fractions like 0.6,0.35, got {tiles!r}", where="--tiles") from None
 
 
-def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet, imgsz=None) -> None:
+def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet, imgsz=None, detect_every=None) -> None:
     import time as _time
 
     from tqdm import tqdm
@@ -702,9 +708,11 @@ def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet
         if imgsz is not None:
             raise BundleBodyError("--imgsz is a yolo option (blazepose: use --tiles)", where="--backend blazepose")
         options = dict(tiles=_detect_tiles(tiles), propagate=propagate, min_detection_score=0.5 if min_score is None else min_score)
+        if detect_every is not None:
+            options["detect_every"] = detect_every
     else:  # yolo
-        if tiles != "default" or propagate:
-            raise BundleBodyError("--tiles and --propagate are BlazePose options (yolo: use --imgsz)", where="--backend yolo")
+        if tiles != "default" or propagate or detect_every is not None:
+            raise BundleBodyError("--tiles, --propagate and --detect-every are BlazePose options (yolo: use --imgsz)", where="--backend yolo")
         options = dict(imgsz=640 if imgsz is None else imgsz)
         if min_score is not None:
             options["min_detection_score"] = min_score

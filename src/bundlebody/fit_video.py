@@ -100,7 +100,7 @@ def fit_people(
     ``status("fit", done, total)`` reports progress per track; ``timings``, if given, gets ``track_s`` and
     ``fit_s`` (seconds); ``solver``: ``lm`` | ``lbfgs`` | ``none`` (:func:`bundlebody.fitting.fit_keypoints`).
     """
-    from bundlebody.video.track import candidate_detections, track_keypoints, track_people
+    from bundlebody.video.track import candidate_detections, gap_frames, track_keypoints, track_people
 
     report = status or (lambda stage, done, total: None)
     timings = {} if timings is None else timings
@@ -112,7 +112,7 @@ def fit_people(
         tracks = _single_frame_tracks(sequence)
     else:
         tracks = track_people(sequence, min_length=min(min_track_length, T), max_tracks=max_tracks, image_size=image_size,
-                              reference_image_size=weights.reference_image_size)  # fmt: skip
+                              reference_image_size=weights.reference_image_size, max_skip=gap_frames(sequence.fps))  # fmt: skip
     timings["track_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if initialise is None and tracks:
@@ -208,6 +208,7 @@ def fit_video(
     max_frames: int | None = None,
     focal: str | float | None = "auto",
     overlay: bool = True,
+    detect_every: int | None = None,
 ) -> dict:
     """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
 
@@ -222,6 +223,8 @@ def fit_video(
     ``focal``: the camera (:func:`bundlebody.camera.resolve_focal`): ``"auto"`` (perspective, focal length
     the video's longest side), a focal length in px, or None / ``"none"`` (weak perspective, as the paper).
     ``overlay``: False skips drawing ``overlay.mp4`` and ``contact_sheet.png`` (the summary then names neither).
+    ``detect_every``: BlazePose's person detector on every N-th frame, people followed by their landmarks in
+    between (None: its default, :data:`bundlebody.video.blazepose.DEFAULT_DETECT_EVERY`; 1: every frame).
     """
     from bundlebody.io.atomic import ResultFolder, checkpoint
     from bundlebody.video.decode import probe
@@ -235,7 +238,7 @@ def fit_video(
     except ValueError as error:
         raise BundleBodyError(str(error), where="--focal") from None
     timings: dict[str, float] = {}
-    sequence = None
+    sequence = detector = None
     if detections is not None:
         _, sequence = read_detections(detections)
         if max_frames is not None and sequence.num_frames > max_frames:
@@ -246,7 +249,7 @@ def fit_video(
         t0 = time.perf_counter()
         if sequence is None:
             total = min(info.declared_frames or 0, max_frames or 10**9)
-            detector = make_detector(backend)
+            detector = make_detector(backend, **({} if detect_every is None else {"detect_every": int(detect_every)}))
             sequence = detect_video(video, detector, stop=max_frames, progress=lambda i, d: report("detect", i + 1, total))
         write_detections(staging / "detections.npz", sequence)
         checkpoint("video-detections")
@@ -276,6 +279,7 @@ def fit_video(
             "image_size": list(image_size),
             "preset": preset,
             "focal_px": focal_px,
+            "detect_every": getattr(detector, "detect_every", None) if detections is None else None,
             "tracks": track_rows,
             "timings": timings,
             "detections": "detections.npz",

@@ -40,6 +40,7 @@ class BuildSettings:
     solver: SolverConfig = field(default_factory=SolverConfig)
     focal: str | None = None
     backend: str = "blazepose"
+    detect_every: int = 1  # video.blazepose.DEFAULT_DETECT_EVERY (a test keeps them equal); part of the hash
     max_people: int = 6
     min_track_length: int = 10
     clip_seconds: float | None = None
@@ -133,7 +134,8 @@ def _sequence(clip: Clip, settings: BuildSettings):
     if clip.input.kind == "video":
         from bundlebody.video.detect import detect_video, make_detector
 
-        return detect_video(clip.input.path, make_detector(settings.backend), start=clip.start, stop=clip.stop)
+        options = {"detect_every": settings.detect_every} if settings.backend == "blazepose" else {}
+        return detect_video(clip.input.path, make_detector(settings.backend, **options), start=clip.start, stop=clip.stop)
     sequence = read_keypoints(clip.input.path)
     if clip.start or clip.stop is not None:
         cut = slice(clip.start, clip.stop)

@@ -97,6 +97,10 @@ NUM_BODY_LANDMARKS = 33
 _SCORE_CLIP = 100.0
 _NMS_IOU = 0.3
 _ROI_SCALE = 1.25
+DEFAULT_DETECT_EVERY = 1
+"""The person detector on every frame by default. Tracking mode (``detect_every=5``: people followed by their
+landmarks between keyframes) finds as many people or more and detects 1.6-2.3x faster, but its accuracy on the
+Pose2Sim check is not yet shown to be as good (docs/RESULTS.md, "BlazePose tracking mode"), so it is opt-in."""
 DEFAULT_TILES: tuple[float, ...] = (0.6,)
 """Default tile grid(s): tiles of 0.6 x the short image side (zoom ~1.7x over the full frame)."""
 SMALL_PEOPLE_TILES: tuple[float, ...] = (0.6, 0.35)
@@ -471,6 +475,10 @@ class BlazePoseDetector:
             = (0.6, 0.35) for crowds of small people; ``False``: the full frame only).
         tile_overlap: overlap of neighbouring tiles (fraction of the tile side).
         propagate: also re-run the landmark model on the previous frame's people (stateful).
+        detect_every: run the person detector (and its tiles) on every ``detect_every``-th frame only; in
+            the frames between, each person of the previous frame is followed by the landmark model on the
+            region its landmarks predict (MediaPipe's tracking mode, for several people), and the detector
+            runs at once whenever a followed person is lost (1: the detector on every frame). Stateful.
         max_roi_shift: drop a person whose landmark model puts the hip centre (auxiliary landmark 33)
             farther than this x the ROI side from the ROI's centre (a region that does not hold one
             whole person; None: keep all).
@@ -492,6 +500,7 @@ class BlazePoseDetector:
         tiles: bool | Sequence[float] = True,
         tile_overlap: float = 0.25,
         propagate: bool = False,
+        detect_every: int = DEFAULT_DETECT_EVERY,
         max_roi_shift: float | None = 0.1,
         max_rotation_deg: float | None = 150.0,
         max_people: int | None = None,
@@ -508,6 +517,8 @@ class BlazePoseDetector:
             raise BundleBodyError(f"tile fractions must be in (0, 1), got {list(tiles)}", where="BlazePose")
         if not 0.0 <= tile_overlap < 1.0:
             raise BundleBodyError(f"tile_overlap must be in [0, 1), got {tile_overlap}", where="BlazePose")
+        if isinstance(detect_every, bool) or int(detect_every) != detect_every or not 1 <= detect_every <= 10_000:
+            raise BundleBodyError(f"detect_every must be a whole number from 1 to 10,000, got {detect_every!r}", where="BlazePose")
         if model_files is None:
             from bundlebody.video.models import blazepose_model_files
 
@@ -517,6 +528,7 @@ class BlazePoseDetector:
         self.tiles = tiles
         self.tile_overlap = float(tile_overlap)
         self.propagate = bool(propagate)
+        self.detect_every = int(detect_every)
         self.max_roi_shift = None if max_roi_shift is None else float(max_roi_shift)
         self.max_rotation = None if max_rotation_deg is None else math.radians(float(max_rotation_deg))
         self.max_people = max_people
@@ -530,6 +542,7 @@ class BlazePoseDetector:
         self._lm_in = self._landmarks.get_input_details()[0]["index"]
         self._lm_out = self._landmark_outputs()
         self._previous: list[Person] = []
+        self._since_detector = 0
         self.stats = {"detector_runs": 0, "landmark_runs": 0}
 
     def _landmark_outputs(self) -> dict[str, int]:
@@ -551,6 +564,7 @@ class BlazePoseDetector:
 
     def reset(self) -> None:
         self._previous = []
+        self._since_detector = 0
 
     # ---------------------------------------------------------------------------------- detector
 
@@ -658,10 +672,18 @@ class BlazePoseDetector:
             raise BundleBodyError(
                 f"frames must be (H, W, 3) uint8 RGB arrays, got {frame.shape} {frame.dtype}", where="BlazePose"
             )
-        candidates = self.detect_rois(frame)
-        if self.propagate:
-            candidates += [(p.score, p.aux_roi()) for p in self._previous]
+        followed = [(p.score, p.aux_roi()) for p in self._previous]
+        keyframe = self.detect_every == 1 or not self._previous or self._since_detector + 1 >= self.detect_every
+        if keyframe:
+            candidates = self.detect_rois(frame) + (followed if self.propagate or self.detect_every > 1 else [])
+            self._since_detector = 0
+        else:
+            candidates = followed
+            self._since_detector += 1
         people = [p for score, roi in candidates if (p := self.landmarks_in(frame, roi, score)) is not None]
+        if not keyframe and len(people) < len(followed):  # somebody was lost: look for everyone again
+            people += [p for score, roi in self.detect_rois(frame) if (p := self.landmarks_in(frame, roi, score)) is not None]
+            self._since_detector = 0
         people = _dedupe(people, frame.shape[1], frame.shape[0])
         if self.max_people is not None:
             people = people[: int(self.max_people)]

@@ -58,13 +58,27 @@ from bundlebody.errors import BundleBodyError
 from bundlebody.frames import nearest_frames
 from bundlebody.io.keypoints import KeypointSequence
 
-TRACKER_VERSION = 2
+TRACKER_VERSION = 3
 """Bumped whenever the tracker's defaults or costs change what it returns (2: costs in reference px, gaps of any
-length); the data engine's settings hash covers it, so a resumed build never mixes tracks of two versions."""
+length; 3: videos' gaps bounded at ``MAX_GAP_SECONDS``); the data engine's settings hash covers it, so a resumed
+build never mixes tracks of two versions."""
+MAX_GAP_SECONDS = 10.0
+"""Longest gap a video's track may bridge (:func:`gap_frames`). The paper bounds none, on Kinetics clips of
+10 s, where this bound never binds; on a long video an unbounded gap makes every frame look back to the
+start (on vtest.avi, 795 frames and six people, tracking took 26 s unbounded)."""
+
+
+def gap_frames(fps: float | None) -> int | None:
+    """``max_skip`` for a clip at ``fps``: ``MAX_GAP_SECONDS`` of frames; None (no bound) when fps is unknown."""
+    if fps is None or not (np.isfinite(fps) and fps > 0):
+        return None
+    return max(1, int(round(MAX_GAP_SECONDS * float(fps))))
 
 __all__ = [
+    "MAX_GAP_SECONDS",
     "TRACKER_VERSION",
     "Track",
+    "gap_frames",
     "candidate_detections",
     "fill_skipped",
     "keypoint_distances",

@@ -1,0 +1,81 @@
+"""`bundlebody fit VIDEO` end to end, per stage, with BlazePose in tracking mode (the person detector on every
+N-th frame, people followed by their landmarks between) against the detector on every frame, in the same
+process, on the real clips of ../shared/data/videos (issue 16 item 5). Speed and recall side by side:
+frames per second per stage and end to end (the stages' sum; the body model is loaded once before, not
+counted), and people per frame found.
+
+    OMP_NUM_THREADS=1 python benchmarks/video_throughput.py [--max-frames N] [--every 5] [--json docs/results_video_throughput.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from bundlebody.body.anny import AnnyBody  # noqa: E402
+from bundlebody.config import PRESETS, SolverConfig  # noqa: E402
+from bundlebody.fit_video import fit_video  # noqa: E402
+from bundlebody.io.keypoints import read_keypoints  # noqa: E402
+from bundlebody.prior.files import load_pose_prior  # noqa: E402
+from bundlebody.video.blazepose import DEFAULT_DETECT_EVERY  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+VIDEOS = ROOT.parent / "shared" / "data" / "videos"
+CLIPS = {
+    "pose2sim multi cam01": VIDEOS / "pose2sim" / "Demo_MultiPerson" / "videos" / "cam01.mp4",
+    "sports2d demo": VIDEOS / "sports2d" / "demo.mp4",
+    "vtest": VIDEOS / "opencv" / "vtest.avi",
+}
+STAGES = ("detect_s", "track_s", "fit_s", "render_s")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--max-frames", type=int, default=None, help="only each clip's first frames")
+    parser.add_argument("--every", type=int, default=DEFAULT_DETECT_EVERY, help="detect_every of the tracking mode")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    body, prior = AnnyBody(), load_pose_prior()
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, video in CLIPS.items():
+            row = {}
+            for label, every in (("detector every frame", 1), (f"detector every {args.every}th frame", args.every)):
+                out = Path(tmp) / f"{name.replace(' ', '_')}_{every}"
+                summary = fit_video(video, out, body, PRESETS["h36m"], SolverConfig(), prior, "h36m", max_frames=args.max_frames,
+                                    detect_every=every)  # fmt: skip
+                frames = summary["frames"]
+                seq = read_keypoints(out / "detections.npz")
+                t = summary["timings"]
+                total = sum(t.get(k, 0.0) for k in STAGES)
+                row[label] = {
+                    "frames": frames, "people_per_frame": float(np.mean(seq.people)) if frames else 0.0, "tracks": len(summary["tracks"]),
+                    "seconds": {k: t.get(k, 0.0) for k in STAGES}, "fps_end_to_end": frames / total if total else float("nan"),
+                    "fps_detect": frames / t["detect_s"] if t.get("detect_s") else float("nan"),
+                }  # fmt: skip
+                r = row[label]
+                print(f"{name:<22} {label:<28} {frames:4d} frames: {r['fps_end_to_end']:5.2f} frames/s end to end "
+                      f"(detect {t['detect_s']:5.1f} s, track {t['track_s']:4.1f}, fit {t['fit_s']:5.1f}, render {t.get('render_s', 0):5.1f}), "
+                      f"{r['people_per_frame']:.2f} people/frame, {r['tracks']} tracks", flush=True)  # fmt: skip
+            a, b = row.values()
+            row["speed_up_end_to_end"] = b["fps_end_to_end"] / a["fps_end_to_end"]
+            row["speed_up_detect"] = b["fps_detect"] / a["fps_detect"]
+            print(f"{name:<22} speed-up end to end {row['speed_up_end_to_end']:.2f}x, detection {row['speed_up_detect']:.2f}x", flush=True)
+            results[name] = row
+    if args.json:
+        args.json.write_text(json.dumps({"benchmark": "video_throughput", "max_frames": args.max_frames, "results": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
