@@ -16,9 +16,9 @@ from bundlebody.body.rig import rig_keypoints
 from bundlebody.camera import weak_perspective_project
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig, load_settings, preset
 from bundlebody.energy import terms
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.energy.robust import Robust
 from bundlebody.errors import BundleBodyError
-from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.solve.problem import TERM_NAMES, BodyParams, energy, make_problem
 
 f64 = torch.float64

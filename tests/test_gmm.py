@@ -8,8 +8,8 @@ import torch
 from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
-from bundlebody.errors import BundleBodyError
 from bundlebody.energy.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.errors import BundleBodyError
 from bundlebody.prior.files import load_gaussian_mixture, save_gaussian_mixture
 
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from bundlebody.prior.files import PRIOR_FILES, default_prior_path, load_pose_prior
 from bundlebody.energy.gmm import GaussianMixture, fit_gaussian_mixture
+from bundlebody.prior.files import PRIOR_FILES, default_prior_path, load_pose_prior
 from bundlebody.prior.health import (
     ComponentFigures,
     check_figures,

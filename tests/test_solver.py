@@ -15,8 +15,8 @@ import torch
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
 from bundlebody.energy import terms as energy_terms
-from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence
 from bundlebody.energy.gmm import fit_gaussian_mixture
+from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence
 from bundlebody.solve import lm
 from bundlebody.solve.problem import TERM_NAMES, BodyParams, Problem, energy, make_problem
 

@@ -16,13 +16,13 @@ import torch
 
 from bundlebody.body.model import STD17_NAMES, BodyModel
 from bundlebody.config import PRESETS, SolverConfig
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.errors import BundleBodyError
 from bundlebody.eval.metrics import mpjpe
 from bundlebody.eval.synthetic import make_clip
 from bundlebody.fitting import fit_keypoints
 from bundlebody.io.fits import write_fit
 from bundlebody.motion.types import Motion, y_up_to_z_up
-from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.viz.plots import demo_figure
 
 DEMO_CLIP = "cmu_07_05_walk.npz"

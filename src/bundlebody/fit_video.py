@@ -30,11 +30,11 @@ from bundlebody._version import __version__
 from bundlebody.body.model import BodyModel
 from bundlebody.camera import resolve_focal
 from bundlebody.config import EnergyWeights, SolverConfig
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.errors import BundleBodyError
 from bundlebody.fitting import Fit, fit_keypoints
 from bundlebody.io.atomic import atomic_write_json
 from bundlebody.io.keypoints import KeypointSequence
-from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.video.track import Track
 
 def inlier_frames(fit: Fit) -> np.ndarray:

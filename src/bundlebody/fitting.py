@@ -13,11 +13,11 @@ from bundlebody.body.model import BodyModel
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.camera import fit_weak_perspective
 from bundlebody.config import EnergyWeights, SolverConfig
-from bundlebody.errors import BundleBodyError
 from bundlebody.energy.gmm import GaussianMixture
+from bundlebody.energy.terms import trajectory_length
+from bundlebody.errors import BundleBodyError
 from bundlebody.solve.lm import SolveReport, solve_lm
 from bundlebody.solve.problem import BodyParams, Problem, energy, make_problem, nearest_valid_frames
-from bundlebody.energy.terms import trajectory_length
 
 SOLVERS = ("lm", "lbfgs", "none")
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import torch
 
-from bundlebody.energy.robust import Robust
 from bundlebody.energy.gmm import GaussianMixture
+from bundlebody.energy.robust import Robust
 
 
 def reprojection_energy(

@@ -25,12 +25,12 @@ from bundlebody.body.model import LIMB12_STD17, BodyModel
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.body.rotations import rotvec_to_rotmat, rotmat_to_rotvec
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.eval import metrics
 from bundlebody.eval.observations import DetectorNoise, detector_observations, gt_observations
 from bundlebody.fitting import fit_keypoints
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import camera_targets, retarget
-from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.solve.problem import BodyParams
 
 ROWS: tuple[str, ...] = ("init", "E_R", "E_R+E_P", "E_R+E_P+E_T")

@@ -31,8 +31,8 @@ import numpy as np
 import torch
 
 from bundlebody.body.anny import ANNY_OPTIMISED_BONES
-from bundlebody.config import cache_root
 from bundlebody.body.model import STD17_NAMES
+from bundlebody.config import cache_root
 from bundlebody.energy.gmm import GaussianMixture, expectation_maximisation, fit_gaussian_mixture
 from bundlebody.errors import BundleBodyError
 from bundlebody.motion.npz import read_npz

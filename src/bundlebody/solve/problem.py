@@ -19,10 +19,10 @@ from bundlebody.body.rig import rig_keypoints
 from bundlebody.camera import project
 from bundlebody.config import EnergyWeights
 from bundlebody.energy import terms
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.energy.robust import Robust
 from bundlebody.errors import BundleBodyError
 from bundlebody.frames import nearest_frames
-from bundlebody.energy.gmm import GaussianMixture
 
 TERM_NAMES = ("E_R", "E_I", "E_J", "E_T3d", "E_T2d", "E_Tcam")
 """Per-frame energy terms, in the order they are reported."""
