@@ -202,3 +202,16 @@ def test_stage_times_line_adds_up_the_stages():
     assert line.startswith("stages: detect 48.0 s, track 0.2 s, fit 10.5 s, render 21.2 s")
     assert "total 80.0 s, 1.2 frames/s" in line and "model loading not counted" in line
     assert "frames/s" not in stage_times({"track_s": 0.0}, 0)
+
+
+def test_benchmark_mocap_config_sets_the_solver_too(shared_data, tmp_path):
+    """``benchmark mocap --config`` applies the file's [solver] table as well as [energy] (it used to drop it)."""
+    seq = shared_data / "mocap" / "npz" / "hdm05" / "HDM_dg_squat1Reps_027_120.npz"
+    cfg = tmp_path / "s.toml"
+    cfg.write_text("[energy]\nhuber_2d = 4.0\n[solver]\nmax_iterations = 2\n")
+    out = tmp_path / "b.json"
+    result = CliRunner().invoke(app, ["benchmark", "mocap", str(seq), "--rows", "init,E_R+E_P+E_T", "--max-frames", "10",
+                                      "--config", str(cfg), "--json", str(out), "--quiet"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    settings = json.loads(out.read_text())["settings"]
+    assert settings["solver"]["max_iterations"] == 2 and settings["energy"]["huber_2d"] == 4.0

@@ -769,7 +769,7 @@ def benchmark_mocap(
     preset: str = typer.Option("h36m", help="Energy weights preset."),
     max_frames: Optional[int] = typer.Option(300, help="Frames per sequence at most (after resampling)."),
     init: str = typer.Option("lifter", help="Per-frame initialiser for every row: lifter | rest."),
-    config: Optional[Path] = typer.Option(None, help="TOML file with \\[energy] overrides of the preset (as fit --config)."),
+    config: Optional[Path] = typer.Option(None, help="TOML file with \\[energy] and \\[solver] overrides (as fit --config)."),
     focal: str = typer.Option("none", "--focal", help="Fit with: none (weak perspective) | auto (perspective, focal = the 1280 px image side) | PX."),
     quiet: bool = typer.Option(False, "--quiet"),
     lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt for --init lifter (default: the shipped one)."),
@@ -803,9 +803,9 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     missing = [str(f) for f in files if not f.exists()]
     if missing or not files:
         raise BundleBodyError(f"no such sequence file(s): {', '.join(missing) or 'none given'}", where="PATH")
-    weights = preset(preset_name)
+    weights, solver_config = preset(preset_name), SolverConfig()
     if config is not None:
-        weights, _ = load_settings(config, weights, SolverConfig())
+        weights, solver_config = load_settings(config, weights, solver_config)
     focal_px = _focal_px(focal, IMAGE_SIZE)
     _check_lifter(lifter, init)
     body = load_body(quiet)
@@ -825,14 +825,14 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
             from bundlebody.eval.mocap_benchmark import write_observations as write_clip_observations
 
             write_clip_observations(clip, write_observations)
-        result, _ = run_rows(body, clip, initialise, prior, chosen, weights, focal_px=focal_px)
+        result, _ = run_rows(body, clip, initialise, prior, chosen, weights, solver_config, focal_px=focal_px)
         sequences.append({"path": str(f), "frames": int(clip.observations.shape[0]),
                           "retarget_residual_mm": clip.retarget_residual_mm, "rows": result})  # fmt: skip
     averaged = average_rows([s["rows"] for s in sequences])
     report = {
         "rows": averaged, "sequences": sequences, "observation": observation, "fps": fps, "seed": seed,
         "preset": preset_name, "init": init, "version": __version__, "focal_px": focal_px, "lifter": str(lifter) if lifter else "shipped",
-        "settings": settings_dict(weights, SolverConfig()),
+        "settings": settings_dict(weights, solver_config),
     }  # fmt: skip
     camera = "weak perspective" if focal_px is None else f"perspective f={focal_px:g} px"
     typer.echo(format_table(averaged, f"{len(files)} sequence(s), observation={observation}, fps={fps:g}, seed={seed}, preset={preset_name}"
