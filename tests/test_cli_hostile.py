@@ -44,7 +44,7 @@ def _help(*command: str) -> str:
 def test_help_keeps_square_brackets():
     assert "TOML file with [energy] and [solver] overrides" in _help("fit")
     assert "pip install 'bundlebody[yolo]'" in _help("detect")
-    assert "TOML file with [energy] overrides" in _help("benchmark", "mocap")
+    assert "TOML file with [energy] and [solver] overrides" in _help("benchmark", "mocap")
 
 
 def test_help_texts_are_current():
