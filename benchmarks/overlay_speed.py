@@ -25,14 +25,8 @@ import numpy as np  # noqa: E402
 
 from bundlebody.video.decode import iter_frames, probe  # noqa: E402
 from bundlebody.viz.overlay import ENCODER_PRESET, MAX_SIDE, render_overlay  # noqa: E402
+from real_videos import CLIPS  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-VIDEOS = ROOT.parent / "shared" / "data" / "videos"
-CLIPS = {
-    "pose2sim multi cam01": VIDEOS / "pose2sim" / "Demo_MultiPerson" / "videos" / "cam01.mp4",
-    "sports2d demo": VIDEOS / "sports2d" / "demo.mp4",
-    "vtest": VIDEOS / "opencv" / "vtest.avi",
-}
 TEMPLATE = np.array([[0.0, -0.65], [0.03, -0.68], [-0.03, -0.68], [0.07, -0.66], [-0.07, -0.66], [0.18, -0.5], [-0.18, -0.5],
                      [0.22, -0.25], [-0.22, -0.25], [0.24, 0.0], [-0.24, 0.0], [0.1, 0.0], [-0.1, 0.0], [0.1, 0.45],
                      [-0.1, 0.45], [0.1, 0.88], [-0.1, 0.88]])  # fmt: skip

@@ -71,10 +71,7 @@ def compare(clip: str, work: Path, python: Path) -> dict:
         with np.load(fit_dir / row["fits"]) as f:
             fits = {k: f[k] for k in ("keypoints3d", "keypoints3d_init", "observed2d")}
             first = int(f["first_frame"]) if "first_frame" in f.files else 0
-        span = np.full((reference.points.shape[0], 17, 3), 0.0)
-        n = min(fits["observed2d"].shape[0], span.shape[0] - first)
-        span[first : first + n] = fits["observed2d"][:n]
-        _, index = match_reference(reference, cameras[0], span)
+        _, index = match_reference(reference, cameras[0], fits["observed2d"], first_frame=first)
         ours.append((row["id"], first, fits, index))
 
     rows = {"peer": [], "init": [], "ba": [], "gt": []}
@@ -85,7 +82,7 @@ def compare(clip: str, work: Path, python: Path) -> dict:
             continue
         for track_id, first, fits, index in ours:
             local = t - first
-            if index[t] == person and 0 <= local < fits["keypoints3d"].shape[0] and (fits["observed2d"][local, :, 2] > 0).any():
+            if 0 <= local < index.shape[0] and index[local] == person and (fits["observed2d"][local, :, 2] > 0).any():
                 rows["peer"].append(peer_3d[t])
                 rows["init"].append(fits["keypoints3d_init"][local])
                 rows["ba"].append(fits["keypoints3d"][local])

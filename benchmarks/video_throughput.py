@@ -26,22 +26,15 @@ from bundlebody.config import PRESETS, SolverConfig  # noqa: E402
 from bundlebody.fit_video import fit_video  # noqa: E402
 from bundlebody.io.keypoints import read_keypoints  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
-from bundlebody.video.blazepose import DEFAULT_DETECT_EVERY  # noqa: E402
+from real_videos import CLIPS  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-VIDEOS = ROOT.parent / "shared" / "data" / "videos"
-CLIPS = {
-    "pose2sim multi cam01": VIDEOS / "pose2sim" / "Demo_MultiPerson" / "videos" / "cam01.mp4",
-    "sports2d demo": VIDEOS / "sports2d" / "demo.mp4",
-    "vtest": VIDEOS / "opencv" / "vtest.avi",
-}
 STAGES = ("detect_s", "track_s", "fit_s", "render_s")
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--max-frames", type=int, default=None, help="only each clip's first frames")
-    parser.add_argument("--every", type=int, default=DEFAULT_DETECT_EVERY, help="detect_every of the tracking mode")
+    parser.add_argument("--every", type=int, default=5, help="detect_every of the tracking mode (default 5)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)

@@ -130,3 +130,24 @@ def test_no_warp_banner(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "Warp" not in result.stderr and "CUDA" not in result.stderr and "Warp" not in result.stdout, result.stderr
     assert (out / "fits.npz").exists()
+
+
+def test_bad_detect_every_and_a_degenerate_person_are_one_line_errors(tmp_path):
+    """--detect-every out of range is refused before anything is loaded; a person whose keypoints all sit on
+    one point (a multi-person file) names the file and the track."""
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"")
+    for value in ("0", "20000"):
+        for command in (["fit", str(video), "--out", str(tmp_path / "o")], ["detect", str(video), "--out", str(tmp_path / "d.npz")]):
+            result = runner.invoke(app, [*command, "--detect-every", value])
+            assert result.exit_code != 0 and "--detect-every" in result.output and "10,000" in result.output
+            assert len(result.output.strip().splitlines()) == 1
+    entries = []
+    for t in range(12):
+        entries.append({"image_id": t, "category_id": 1, "keypoints": [100.0 + t, 200.0, 0.9] * 17, "score": 0.9})
+        entries.append({"image_id": t, "category_id": 1, "keypoints": [400.0 + t, 200.0, 0.9] * 17, "score": 0.8})
+    path = tmp_path / "two.json"
+    path.write_text(json.dumps(entries))
+    result = runner.invoke(app, ["fit", str(path), "--out", str(tmp_path / "o2"), "--quiet"])
+    assert result.exit_code != 0 and str(path) in result.output and "track 0" in result.output
+    assert not (tmp_path / "o2" / "summary.json").exists()

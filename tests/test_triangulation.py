@@ -207,3 +207,28 @@ def test_pose2sim_check_end_to_end(shared_data, tmp_path):
     assert result["preset"] == "h36m" and result["focal_px"] == 1920.0
     change = result["clip_scores"]["pa_change_mm"]
     assert change["low"] <= change["mean"] <= change["high"] and change["level"] == 0.95
+
+
+def test_a_track_that_starts_late_is_matched_on_its_own_frames():
+    """``match_reference(first_frame=f)``: a fit covering frames f.. is compared with the reference at the
+    same clip frames (the Pose2Sim check assumed every fit started at frame 0)."""
+    from bundlebody.eval.pose2sim_check import Reference, match_reference
+    from bundlebody.eval.triangulation import PinholeCamera
+
+    camera = PinholeCamera("cam", (1000, 1000), K=np.array([[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]), R=np.eye(3),
+                           t=np.array([0.0, 0.0, 4.0]))
+    T, rng = 10, np.random.default_rng(0)
+    body = rng.uniform(-0.5, 0.5, (17, 3))
+    points = np.full((T, 2, 17, 3), np.nan)
+    for t in range(T):  # person 0 walks right, person 1 stands 1.5 m to the left
+        points[t, 0] = body + [0.1 * t, 0, 0]
+        points[t, 1] = body + [-1.5, 0, 0]
+    reference = Reference(points, np.zeros((T, 2, 17)), np.full((T, 2, 17), 2), np.zeros((T, 2, 4), np.int64))
+    first = 6
+    observed = np.concatenate([camera.project(points[first:, 0].reshape(-1, 3)).reshape(T - first, 17, 2),
+                               np.ones((T - first, 17, 1))], -1)  # fmt: skip
+    matched, index = match_reference(reference, camera, observed, first_frame=first)
+    assert index.tolist() == [0] * (T - first)
+    np.testing.assert_allclose(matched, points[first:, 0])
+    _, unaligned = match_reference(reference, camera, observed)  # read as if it started at frame 0
+    assert not (unaligned == 0).all()

@@ -123,7 +123,10 @@ def fit_people(
         span = slice(track.first, track.last + 1)
         observed = track.indices[span] >= 0
         keypoints = torch.from_numpy(track_keypoints(sequence, track)[span]).to(torch.float64)
-        init = initialise(body, keypoints)
+        try:
+            init = initialise(body, keypoints)
+        except BundleBodyError as error:  # name the person and the input, not just "keypoints"
+            raise BundleBodyError(f"track {number} (frames {track.first}-{track.last}): {error}", where=sequence.source or None) from None
         candidates = others = other_frames = None
         if sequence.max_people > 1 and weights.robust:
             offered = candidate_detections(sequence, tracks, number)[span]

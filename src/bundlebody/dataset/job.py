@@ -22,6 +22,7 @@ from bundlebody.config import EnergyWeights, SolverConfig, preset
 from bundlebody.dataset.inputs import Clip
 from bundlebody.dataset.schema import ENERGY_TERMS
 from bundlebody.errors import BundleBodyError
+from bundlebody.video.blazepose import DEFAULT_DETECT_EVERY
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class BuildSettings:
     solver: SolverConfig = field(default_factory=SolverConfig)
     focal: str | None = None
     backend: str = "blazepose"
-    detect_every: int = 1  # video.blazepose.DEFAULT_DETECT_EVERY (a test keeps them equal); part of the hash
+    detect_every: int = DEFAULT_DETECT_EVERY
     max_people: int = 6
     min_track_length: int = 10
     clip_seconds: float | None = None

@@ -275,7 +275,8 @@ def triangulate_people(sequences: list, cameras: list[PinholeCamera], *, max_peo
 # ---------------------------------------------------------------------------------------------------------
 
 
-def match_reference(reference: Reference, camera: PinholeCamera, observed: NDArray, max_px: float = MATCH_PX) -> tuple[NDArray, NDArray]:
+def match_reference(reference: Reference, camera: PinholeCamera, observed: NDArray, max_px: float = MATCH_PX,
+                    first_frame: int = 0) -> tuple[NDArray, NDArray]:  # fmt: skip
     """Per frame, the reference person nearest to a track's 2D keypoints in ``camera``.
 
     Args:
@@ -283,12 +284,15 @@ def match_reference(reference: Reference, camera: PinholeCamera, observed: NDArr
         camera: the fitted view's camera (cam01).
         observed: ``(T, 17, 3)`` the track's fitted detections ``[x, y, conf]`` px (``observed2d``).
         max_px: largest median distance (over the confident joints both have) to accept a match.
+        first_frame: the clip frame of ``observed[0]`` (a track's fit covers its own span; fits file
+            ``first_frame``).
 
     Returns:
         ``(T, 17, 3)`` the matched person's world points (NaN where unmatched) and ``(T,)`` its index
-        (-1 where unmatched).
+        (-1 where unmatched), both aligned with ``observed``.
     """
-    T = min(observed.shape[0], reference.points.shape[0])
+    first_frame = int(first_frame)
+    T = max(0, min(observed.shape[0], reference.points.shape[0] - first_frame))
     out = np.full((observed.shape[0], 17, 3), np.nan)
     index = np.full(observed.shape[0], -1, np.int64)
     for t in range(T):
@@ -297,7 +301,7 @@ def match_reference(reference: Reference, camera: PinholeCamera, observed: NDArr
             continue
         best, best_d = -1, np.inf
         for m in range(reference.points.shape[1]):
-            X = reference.points[t, m]
+            X = reference.points[first_frame + t, m]
             ok = seen & np.isfinite(X).all(-1)
             if ok.sum() < 4:
                 continue
@@ -306,7 +310,7 @@ def match_reference(reference: Reference, camera: PinholeCamera, observed: NDArr
             if d < best_d:
                 best, best_d = m, d
         if best >= 0 and best_d <= max_px:
-            out[t], index[t] = reference.points[t, best], best
+            out[t], index[t] = reference.points[first_frame + t, best], best
     return out, index
 
 
@@ -439,7 +443,8 @@ def run_check(
     for row in summary["tracks"]:
         with np.load(fit_dir / row["fits"]) as f:
             fits = {k: f[k] for k in ("keypoints3d", "keypoints3d_init", "observed2d")}
-        matched, index = match_reference(reference, cameras[0], fits["observed2d"])
+            first = int(f["first_frame"]) if "first_frame" in f.files else 0
+        matched, index = match_reference(reference, cameras[0], fits["observed2d"], first_frame=first)
         result = {"id": row["id"], "tracked_frames": row["tracked_frames"], "matched_frames": int((index >= 0).sum()),
                   "E_norm": row["E_norm"]}  # fmt: skip
         if result["matched_frames"] == 0:
@@ -463,8 +468,8 @@ def run_check(
         track_error, track_views = [], []
         for t in np.flatnonzero(m >= 0):
             joints = valid[t]
-            track_error.extend(reference.error_px[t, m[t], joints].tolist())
-            track_views.extend(reference.views[t, m[t], joints].tolist())
+            track_error.extend(reference.error_px[first + t, m[t], joints].tolist())
+            track_views.extend(reference.views[first + t, m[t], joints].tolist())
         result["reference_median_px"] = float(np.median(track_error)) if track_error else None
         result["reference_mean_views"] = float(np.mean(track_views)) if track_views else None
         used_error.extend(track_error)

@@ -99,7 +99,7 @@ _NMS_IOU = 0.3
 _ROI_SCALE = 1.25
 DEFAULT_DETECT_EVERY = 1
 """The person detector on every frame by default. Tracking mode (``detect_every=5``: people followed by their
-landmarks between keyframes) finds as many people or more and detects 1.6-2.3x faster, but its accuracy on the
+landmarks between keyframes) finds as many people or more and detects 1.2-2.1x faster, but its accuracy on the
 Pose2Sim check is not yet shown to be as good (docs/RESULTS.md, "BlazePose tracking mode"), so it is opt-in."""
 DEFAULT_TILES: tuple[float, ...] = (0.6,)
 """Default tile grid(s): tiles of 0.6 x the short image side (zoom ~1.7x over the full frame)."""
@@ -663,6 +663,10 @@ class BlazePoseDetector:
         world = np.asarray(self._landmarks.get_tensor(self._lm_out["world"]), np.float32).reshape(NUM_LANDMARKS, 3)
         return Person(out, float(score) * flag, flag, roi, world)
 
+    def _landmarks_all(self, frame: np.ndarray, candidates: list[tuple[float, Roi]]) -> list[Person]:
+        """The landmark model in every candidate ``(score, roi)``; the people found."""
+        return [p for score, roi in candidates if (p := self.landmarks_in(frame, roi, score)) is not None]
+
     # ---------------------------------------------------------------------------------- per frame
 
     def detect_people(self, frame: np.ndarray) -> list[Person]:
@@ -672,17 +676,18 @@ class BlazePoseDetector:
             raise BundleBodyError(
                 f"frames must be (H, W, 3) uint8 RGB arrays, got {frame.shape} {frame.dtype}", where="BlazePose"
             )
-        followed = [(p.score, p.aux_roi()) for p in self._previous]
         keyframe = self.detect_every == 1 or not self._previous or self._since_detector + 1 >= self.detect_every
+        follow = self.propagate or self.detect_every > 1
+        followed = [(p.score, p.aux_roi()) for p in self._previous] if follow else []
         if keyframe:
-            candidates = self.detect_rois(frame) + (followed if self.propagate or self.detect_every > 1 else [])
+            candidates = self.detect_rois(frame) + followed
             self._since_detector = 0
         else:
             candidates = followed
             self._since_detector += 1
-        people = [p for score, roi in candidates if (p := self.landmarks_in(frame, roi, score)) is not None]
+        people = self._landmarks_all(frame, candidates)
         if not keyframe and len(people) < len(followed):  # somebody was lost: look for everyone again
-            people += [p for score, roi in self.detect_rois(frame) if (p := self.landmarks_in(frame, roi, score)) is not None]
+            people += self._landmarks_all(frame, self.detect_rois(frame))
             self._since_detector = 0
         people = _dedupe(people, frame.shape[1], frame.shape[0])
         if self.max_people is not None:
