@@ -36,6 +36,7 @@ def test_fit_video_writes_the_documented_layout(multi_person, tmp_path_factory):
         assert json.loads((out / "tracks" / str(track["id"]) / "summary.json").read_text())["frames"] == span
         assert 0 <= track["inlier_frames"] <= 12
     assert (out / "overlay.mp4").stat().st_size > 1000 and (out / "contact_sheet.png").stat().st_size > 1000
+    assert summary["overlay_style"] == "mesh"  # the fitted bodies are drawn (tests/viz/test_mesh.py checks the pixels)
     assert (out / "detections.npz").exists()
     assert not list(out.rglob("*.tmp*"))
     # the fast version of tests/test_real_clips.py: export, view and report accept every track of a real clip
@@ -67,6 +68,13 @@ def test_bad_focal_gives_a_one_line_error_before_anything_is_written(multi_perso
     result = runner.invoke(app, ["fit", str(multi_person), "--out", str(out), "--focal", "wide", "--quiet"])
     assert result.exit_code != 0 and "--focal" in result.output and "wide" in result.output
     assert len(result.output.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_bad_overlay_style_gives_a_one_line_error_before_anything_is_written(multi_person, tmp_path):
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["fit", str(multi_person), "--out", str(out), "--overlay-style", "cube"])
+    assert result.exit_code == 2 and "--overlay-style" in result.output and "mesh, skeleton, both" in result.output
+    assert "Traceback" not in result.output and not out.exists()
 
 
 def test_missing_video(tmp_path):

@@ -174,6 +174,7 @@ def fit(
     lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt to initialise with (default: the shipped one; see `bundlebody init train`)."),
     detect_every: Optional[int] = typer.Option(None, "--detect-every", help="Video input, blazepose: the person detector on every N-th frame, people followed by their landmarks in between (default 1: every frame; 5 detects 1.2-2.1x faster, see docs/RESULTS.md)."),
     no_overlay: bool = typer.Option(False, "--no-overlay", help="Video input: skip drawing overlay.mp4 and contact_sheet.png (rendering is a large part of a run)."),
+    overlay_style: str = typer.Option("mesh", "--overlay-style", help="Video input: what overlay.mp4 and contact_sheet.png draw: mesh (each person's fitted body, shaded; frames without a detection hatched), skeleton (the fitted 2D keypoints) or both."),
 ) -> None:
     """Fit the body model over a whole clip: a video or a keypoint file. Every person is tracked (the paper's
     shortest paths) and fitted; a one-person keypoint file writes OUT/fits.npz, several people OUT/tracks/<id>/."""
@@ -182,6 +183,7 @@ def fit(
 
         _check_max_iters(max_iters)
         _check_detect_every(detect_every)
+        _check_overlay_style(overlay_style)
         _check_out_dir(out)
         _check_lifter(lifter, init)
         if is_video(input):
@@ -190,7 +192,7 @@ def fit(
                 raise BundleBodyError("--detect-every sets BlazePose's detector; it needs --backend blazepose and no --detections",
                                       where="--detect-every")  # fmt: skip
             _fit_video(input, out, preset or "h36m", terms, max_iters, config, prior, detections, max_frames, quiet, backend, focal or "auto",
-                       lifter=lifter, overlay=not no_overlay, detect_every=detect_every)  # fmt: skip
+                       lifter=lifter, overlay=not no_overlay, detect_every=detect_every, overlay_style=overlay_style)  # fmt: skip
         else:
             if backend is not None or detect_every is not None:
                 raise BundleBodyError("--backend and --detect-every set the detector for a video; this input is keypoints already",
@@ -206,6 +208,13 @@ def _check_detect_every(detect_every: int | None) -> None:
     """``--detect-every N``: checked before anything is loaded (BlazePose checks it again for API callers)."""
     if detect_every is not None and not 1 <= detect_every <= 10_000:
         raise BundleBodyError(f"must be a whole number from 1 to 10,000, got {detect_every}", where="--detect-every")
+
+
+def _check_overlay_style(style: str) -> None:
+    from bundlebody.viz.overlay import STYLES
+
+    if style not in STYLES:
+        raise BundleBodyError(f"must be one of {', '.join(STYLES)}, got {style!r}", where="--overlay-style")
 
 
 def _check_max_iters(max_iters: int | None) -> None:
@@ -269,7 +278,7 @@ def _video_backend(backend: str | None, detections: Path | None) -> str:
 
 
 def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose", focal="auto",
-               lifter=None, overlay=True, detect_every=None) -> None:
+               lifter=None, overlay=True, detect_every=None, overlay_style="mesh") -> None:
     from dataclasses import replace
 
     from tqdm import tqdm
@@ -303,7 +312,8 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar.update(done - bar.n)
 
     summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
-                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter), overlay=overlay, detect_every=detect_every)  # fmt: skip
+                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter), overlay=overlay, detect_every=detect_every,
+                        overlay_style=overlay_style)  # fmt: skip
     for bar in bars.values():
         bar.close()
     if not quiet:

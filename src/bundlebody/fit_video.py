@@ -212,6 +212,7 @@ def fit_video(
     focal: str | float | None = "auto",
     overlay: bool = True,
     detect_every: int | None = None,
+    overlay_style: str = "mesh",
 ) -> dict:
     """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
 
@@ -225,7 +226,8 @@ def fit_video(
     ``max_frames``: only the video's first frames.
     ``focal``: the camera (:func:`bundlebody.camera.resolve_focal`): ``"auto"`` (perspective, focal length
     the video's longest side), a focal length in px, or None / ``"none"`` (weak perspective, as the paper).
-    ``overlay``: False skips drawing ``overlay.mp4`` and ``contact_sheet.png`` (the summary then names neither).
+    ``overlay``: False skips drawing ``overlay.mp4`` and ``contact_sheet.png`` (the summary then names neither);
+    ``overlay_style``: what they show (:data:`bundlebody.viz.overlay.STYLES`: the fitted meshes by default).
     ``detect_every``: BlazePose's person detector on every N-th frame, people followed by their landmarks in
     between (None: its default, :data:`bundlebody.video.blazepose.DEFAULT_DETECT_EVERY`; 1: every frame).
     """
@@ -233,6 +235,10 @@ def fit_video(
     from bundlebody.video.decode import probe
     from bundlebody.video.detect import detect_video, make_detector, read_detections, write_detections
 
+    from bundlebody.viz.overlay import STYLES
+
+    if overlay_style not in STYLES:
+        raise BundleBodyError(f"overlay style must be one of {', '.join(STYLES)}, got {overlay_style!r}", where="--overlay-style")
     video, out = Path(video), Path(out)
     report = status or (lambda stage, done, total: None)
     info = probe(video)
@@ -267,11 +273,13 @@ def fit_video(
 
         if overlay:
             t0 = time.perf_counter()
+            from bundlebody.viz.mesh import TrackBody
             from bundlebody.viz.overlay import render_overlay
 
             render_overlay(video, staging / "overlay.mp4", staging / "contact_sheet.png", [p.fit.keypoints_2d.numpy() for p in people],
                            [p.observed for p in people], fps=fps or 30.0, progress=lambda i: report("render", i + 1, T),
-                           first_frames=[p.first_frame for p in people], frames=T)  # fmt: skip
+                           first_frames=[p.first_frame for p in people], frames=T, body=body,
+                           bodies=[TrackBody.from_fit(p.fit, p.first_frame) for p in people], style=overlay_style)  # fmt: skip
             timings["render_s"] = time.perf_counter() - t0
             checkpoint("video-overlay")
         summary = {
@@ -287,6 +295,7 @@ def fit_video(
             "timings": timings,
             "detections": "detections.npz",
             "overlay": "overlay.mp4" if overlay else None,
+            "overlay_style": overlay_style if overlay else None,
             "contact_sheet": "contact_sheet.png" if overlay else None,
         }
         try:

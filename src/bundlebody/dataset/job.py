@@ -217,7 +217,7 @@ def _run_clip(clip: Clip, settings: BuildSettings, began: float) -> ClipResult:
     frames = {name: np.concatenate([c[name] for c in columns]) for name in columns[0]}
     metadata = {"bone_names": list(body.optimised_bones), "shape_names": list(body.shape_names), "body_model": body.name,
                 "energy_terms": list(ENERGY_TERMS)}  # fmt: skip
-    overlay = _overlay(clip, people, fps) if settings.overlay and clip.input.kind == "video" else None
+    overlay = _overlay(clip, people, fps, body) if settings.overlay and clip.input.kind == "video" else None
     total = time.perf_counter() - began
     for track_row in rows:
         track_row.update(total_s=total, worker_peak_rss_mb=_peak_rss_mb())
@@ -250,15 +250,16 @@ def _frame_columns(video_id: str, person, first: int, fps: float) -> dict[str, n
     return out
 
 
-def _overlay(clip: Clip, people, fps: float) -> bytes:
-    """The clip's overlay video (every track drawn over the frames it spans), as bytes."""
+def _overlay(clip: Clip, people, fps: float, body) -> bytes:
+    """The clip's overlay video (every track's fitted mesh drawn over the frames it spans), as bytes."""
+    from bundlebody.viz.mesh import TrackBody
     from bundlebody.viz.overlay import render_overlay
 
     with tempfile.TemporaryDirectory() as tmp:
         video, sheet = Path(tmp) / "overlay.mp4", Path(tmp) / "sheet.png"
         render_overlay(clip.input.path, video, sheet, [p.fit.keypoints_2d.numpy() for p in people], [p.observed for p in people],
                        fps=fps if math.isfinite(fps) else 30.0, first_frames=[clip.start + p.first_frame for p in people],
-                       frames=clip.stop)  # fmt: skip
+                       frames=clip.stop, body=body, bodies=[TrackBody.from_fit(p.fit, clip.start + p.first_frame) for p in people])  # fmt: skip
         return video.read_bytes()
 
 

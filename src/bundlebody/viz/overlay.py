@@ -1,4 +1,5 @@
-"""Overlay video and contact sheet: fitted skeletons drawn over the decoded frames, one colour per track."""
+"""Overlay video and contact sheet: the fitted bodies (shaded meshes, or skeletons, or both) drawn over the
+decoded frames, one colour per track."""
 
 from __future__ import annotations
 
@@ -12,11 +13,16 @@ from PIL import Image, ImageDraw
 
 from bundlebody.io.atomic import atomic_write_bytes
 from bundlebody.viz.plots import COCO17_EDGES
+from bundlebody.viz.raster import draw_meshes
 
 MAX_SIDE = 1280
 """Default longest side of the overlay video, px: a 1080 x 1920 video is drawn at 724 x 1280."""
 ENCODER_PRESET = "veryfast"
 """Default x264 preset: 2-3x faster than x264's ``medium`` at a similar file size (benchmarks/overlay_speed.py)."""
+
+STYLES = ("mesh", "skeleton", "both")
+"""What the overlay draws: each track's fitted body mesh (the default where the fits' body model is at hand),
+its fitted 2D skeleton, or the mesh with the skeleton on top."""
 
 COLOURS = ((230, 57, 70), (29, 120, 220), (40, 167, 69), (255, 159, 28), (142, 68, 173), (23, 190, 207))
 
@@ -82,6 +88,9 @@ def render_overlay(
     frames: int | None = None,
     max_side: int | None = MAX_SIDE,
     preset: str | None = ENCODER_PRESET,
+    body=None,
+    bodies: Sequence | None = None,
+    style: str = "mesh",
 ) -> None:
     """Write ``out_video`` (H.264 or MPEG-4, yuv420p) and ``out_sheet`` (PNG grid) atomically.
 
@@ -91,11 +100,17 @@ def render_overlay(
     dashed and faded. ``frames``: the video frames to write (default: up to the last track's end, or all).
     ``max_side``: the overlay's longest side, px (frames are scaled down to it, never up; None: the video's
     size); ``preset``: the H.264 encoder's speed preset (None: the encoder's default, ``medium``).
+    ``style`` (:data:`STYLES`): ``"mesh"`` shades ``bodies[k]`` (a :class:`bundlebody.viz.mesh.TrackBody`, track
+    k's fitted body, posed by ``body``, the body model it was fitted with) over the frames, gap frames hatched
+    and faint, nearer people in front; ``"both"`` adds the skeletons on top; ``"skeleton"`` draws only those
+    (also what the mesh styles fall back to without ``body`` and ``bodies``).
     """
     import av
 
     from bundlebody.video.decode import iter_frames, probe
 
+    if style not in STYLES:
+        raise ValueError(f"overlay style must be one of {', '.join(STYLES)}, got {style!r}")
     info = probe(video)
     first_frames = [0] * len(tracks_2d) if first_frames is None else [int(f) for f in first_frames]
     observed = [np.asarray(o).reshape(np.shape(o)[0], -1).max(-1) > 0 for o in tracks_observed]
@@ -107,6 +122,13 @@ def render_overlay(
     scale = 1.0 if max_side is None else min(1.0, float(max_side) / max(info.width, info.height, 1))
     size = (max(2, round(info.width * scale)), max(2, round(info.height * scale)))
     width, height = size[0] - size[0] % 2, size[1] - size[1] % 2  # yuv420p needs even sizes
+    meshes = None
+    if style != "skeleton" and body is not None and bodies is not None:
+        from bundlebody.viz.mesh import MeshFrames
+
+        meshes = MeshFrames(body, bodies, scale=scale)
+    skeleton_drawn = style != "mesh" or meshes is None
+    colours = [COLOURS[k % len(COLOURS)] for k in range(len(tracks_2d))]
     tmp = out_video.with_name(f".{out_video.name}.{os.getpid()}.tmp.mp4")
     out_video.parent.mkdir(parents=True, exist_ok=True)
     try:
@@ -118,8 +140,13 @@ def render_overlay(
                 if scale < 1.0:
                     frame = np.asarray(Image.fromarray(frame).resize(size, Image.BILINEAR))
                 skeletons, seen = skeletons_at(t, tracks_2d, observed, first_frames)
-                skeletons = [None if k is None else k * scale for k in skeletons]
-                drawn = draw_skeletons(frame, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)), observed=seen)[:height, :width]
+                drawn = frame
+                if meshes is not None:
+                    drawn = draw_meshes(drawn, [m for m in meshes.at(t, colours, seen) if m is not None])
+                if skeleton_drawn:
+                    skeletons = [None if k is None else k * scale for k in skeletons]
+                    drawn = draw_skeletons(drawn, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)), observed=seen)
+                drawn = drawn[:height, :width]
                 for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(drawn), format="rgb24")):
                     container.mux(packet)
                 if t in wanted:
