@@ -213,6 +213,7 @@ def fit_video(
     overlay: bool = True,
     detect_every: int | None = None,
     overlay_style: str = "mesh",
+    detector=None,
 ) -> dict:
     """Run the whole pipeline on ``video`` into ``out``; returns the summary written to ``out/summary.json``.
 
@@ -230,6 +231,8 @@ def fit_video(
     ``overlay_style``: what they show (:data:`bundlebody.viz.overlay.STYLES`: the fitted meshes by default).
     ``detect_every``: BlazePose's person detector on every N-th frame, people followed by their landmarks in
     between (None: its default, :data:`bundlebody.video.blazepose.DEFAULT_DETECT_EVERY`; 1: every frame).
+    ``detector``: a ready :class:`bundlebody.video.detections.Detector` to use instead of making one from
+    ``backend`` and ``detect_every``.
     """
     from bundlebody.io.atomic import ResultFolder, checkpoint
     from bundlebody.video.decode import probe
@@ -247,7 +250,7 @@ def fit_video(
     except ValueError as error:
         raise BundleBodyError(str(error), where="--focal") from None
     timings: dict[str, float] = {}
-    sequence = detector = None
+    sequence = None
     if detections is not None:
         _, sequence = read_detections(detections)
         if max_frames is not None and sequence.num_frames > max_frames:
@@ -258,7 +261,8 @@ def fit_video(
         t0 = time.perf_counter()
         if sequence is None:
             total = min(info.declared_frames or 0, max_frames or 10**9)
-            detector = make_detector(backend, **({} if detect_every is None else {"detect_every": int(detect_every)}))
+            if detector is None:
+                detector = make_detector(backend, **({} if detect_every is None else {"detect_every": int(detect_every)}))
             sequence = detect_video(video, detector, stop=max_frames, progress=lambda i, d: report("detect", i + 1, total))
         write_detections(staging / "detections.npz", sequence)
         checkpoint("video-detections")

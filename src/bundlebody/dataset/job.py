@@ -135,7 +135,8 @@ def _sequence(clip: Clip, settings: BuildSettings):
     if clip.input.kind == "video":
         from bundlebody.video.detect import detect_video, make_detector
 
-        options = {"detect_every": settings.detect_every} if settings.backend == "blazepose" else {}
+        # One model instance: the engine already runs a clip per core (the results do not depend on it).
+        options = {"detect_every": settings.detect_every, "workers": 1} if settings.backend == "blazepose" else {}
         return detect_video(clip.input.path, make_detector(settings.backend, **options), start=clip.start, stop=clip.stop)
     sequence = read_keypoints(clip.input.path)
     if clip.start or clip.stop is not None:

@@ -67,6 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from bundlebody.errors import BundleBodyError
@@ -101,6 +102,11 @@ DEFAULT_DETECT_EVERY = 1
 """The person detector on every frame by default. Tracking mode (``detect_every=5``: people followed by their
 landmarks between keyframes) finds as many people or more and detects 1.2-2.1x faster, but its accuracy on the
 Pose2Sim check is not yet shown to be as good (docs/RESULTS.md, "BlazePose tracking mode"), so it is opt-in."""
+DEFAULT_WORKERS = 2
+"""Model instances run side by side (each on its own thread; LiteRT releases the GIL while a model runs): the
+tiles' detector passes and the people's landmark passes of a frame are shared between them. Two use both
+cores of the reference machine (~1.9x the model throughput of one); the data engine, which already runs one clip
+per core, uses one."""
 DEFAULT_TILES: tuple[float, ...] = (0.6,)
 """Default tile grid(s): tiles of 0.6 x the short image side (zoom ~1.7x over the full frame)."""
 SMALL_PEOPLE_TILES: tuple[float, ...] = (0.6, 0.35)
@@ -419,25 +425,37 @@ class _quiet_stderr:
 def warp_affine_replicate(image: np.ndarray, matrix: np.ndarray, size: int) -> np.ndarray:
     """``(size, size, C)`` float32 crop of ``image`` (H, W, C): output pixel centre ``(u + 0.5, v + 0.5)``
     samples the image at ``matrix @ (u + 0.5, v + 0.5, 1)`` (continuous pixel coordinates), bilinearly,
-    with coordinates clamped to the image (cv2.warpAffine with INTER_LINEAR and BORDER_REPLICATE)."""
+    with coordinates clamped to the image (cv2.warpAffine with INTER_LINEAR and BORDER_REPLICATE).
+    The loop is compiled by numba (a third of the detector's time was this warp in NumPy)."""
     h, w = image.shape[:2]
     c = image.shape[2] if image.ndim == 3 else 1
+    image = image.reshape(h, w, c)
     if h < 2 or w < 2:
-        image = np.pad(image.reshape(h, w, c), ((0, max(0, 2 - h)), (0, max(0, 2 - w)), (0, 0)), mode="edge")
-        h, w = image.shape[:2]
-    grid = np.arange(size, dtype=np.float32) + 0.5
-    m = np.asarray(matrix, dtype=np.float32)
-    x = np.clip(m[0, 0] * grid[None, :] + m[0, 1] * grid[:, None] + (m[0, 2] - 0.5), 0.0, w - 1.0)
-    y = np.clip(m[1, 0] * grid[None, :] + m[1, 1] * grid[:, None] + (m[1, 2] - 0.5), 0.0, h - 1.0)
-    x0 = np.minimum(x.astype(np.intp), w - 2)  # x >= 0, so the cast is floor
-    y0 = np.minimum(y.astype(np.intp), h - 2)
-    fx = (x - x0).astype(np.float32)[..., None]
-    fy = (y - y0).astype(np.float32)[..., None]
-    flat = image.reshape(h * w, c)
-    i = y0 * w + x0
-    top = flat[i].astype(np.float32) * (1 - fx) + flat[i + 1] * fx
-    bottom = flat[i + w].astype(np.float32) * (1 - fx) + flat[i + w + 1] * fx
-    return top * (1 - fy) + bottom * fy
+        image = np.pad(image, ((0, max(0, 2 - h)), (0, max(0, 2 - w)), (0, 0)), mode="edge")
+    m = np.asarray(matrix, dtype=np.float64)[:2, :3]
+    out = np.empty((int(size), int(size), c), np.float32)
+    _warp(np.ascontiguousarray(image), m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _warp(image, a, b, c, d, e, f, out) -> None:  # pragma: no cover - compiled
+    h, w, channels = image.shape
+    size = out.shape[0]
+    for v in range(size):
+        gv = v + 0.5
+        for u in range(size):
+            gu = u + 0.5
+            x = min(max(a * gu + b * gv + (c - 0.5), 0.0), w - 1.0)
+            y = min(max(d * gu + e * gv + (f - 0.5), 0.0), h - 1.0)
+            x0 = min(int(x), w - 2)  # x >= 0, so the cast is floor
+            y0 = min(int(y), h - 2)
+            fx = x - x0
+            fy = y - y0
+            for k in range(channels):
+                top = image[y0, x0, k] * (1.0 - fx) + image[y0, x0 + 1, k] * fx
+                bottom = image[y0 + 1, x0, k] * (1.0 - fx) + image[y0 + 1, x0 + 1, k] * fx
+                out[v, u, k] = top * (1.0 - fy) + bottom * fy
 
 
 @dataclass(frozen=True)
@@ -487,6 +505,9 @@ class BlazePoseDetector:
         max_people: keep at most this many people (highest scores), None = all.
         refine: refine landmarks with the heatmap (MediaPipe does).
         threads: LiteRT threads per model.
+        workers: model instances run side by side on their own threads (:data:`DEFAULT_WORKERS`); the
+            results are the same for any number (the views and people of a frame are split between them and
+            put back in order).
         model_files: ``{"detector": path, "landmarks": path}``; default: :func:`blazepose_model_files`.
     """
 
@@ -506,6 +527,7 @@ class BlazePoseDetector:
         max_people: int | None = None,
         refine: bool = True,
         threads: int = 1,
+        workers: int = DEFAULT_WORKERS,
         model_files: dict[str, str | os.PathLike[str]] | None = None,
     ) -> None:
         if tiles is True:
@@ -519,6 +541,8 @@ class BlazePoseDetector:
             raise BundleBodyError(f"tile_overlap must be in [0, 1), got {tile_overlap}", where="BlazePose")
         if isinstance(detect_every, bool) or int(detect_every) != detect_every or not 1 <= detect_every <= 10_000:
             raise BundleBodyError(f"detect_every must be a whole number from 1 to 10,000, got {detect_every!r}", where="BlazePose")
+        if isinstance(workers, bool) or int(workers) != workers or not 1 <= workers <= 64:
+            raise BundleBodyError(f"workers must be a whole number from 1 to 64, got {workers!r}", where="BlazePose")
         if model_files is None:
             from bundlebody.video.models import blazepose_model_files
 
@@ -533,8 +557,10 @@ class BlazePoseDetector:
         self.max_rotation = None if max_rotation_deg is None else math.radians(float(max_rotation_deg))
         self.max_people = max_people
         self.refine = bool(refine)
-        self._detector = _interpreter(Path(model_files["detector"]), threads)
-        self._landmarks = _interpreter(Path(model_files["landmarks"]), threads)
+        self._detectors = [_interpreter(Path(model_files["detector"]), threads) for _ in range(int(workers))]
+        self._landmark_models = [_interpreter(Path(model_files["landmarks"]), threads) for _ in range(int(workers))]
+        self._detector, self._landmarks = self._detectors[0], self._landmark_models[0]
+        self._pool = None
         self._det_in = self._detector.get_input_details()[0]["index"]
         outs = {d["name"]: d for d in self._detector.get_output_details()}
         by_shape = {tuple(d["shape"][-1:]): d["index"] for d in outs.values()}
@@ -568,8 +594,33 @@ class BlazePoseDetector:
 
     # ---------------------------------------------------------------------------------- detector
 
-    def _run_detector(self, image, view: _View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Detections in one view -> scores (M,), face boxes (M, 4) px, alignment keypoints (M, 4, 2) px."""
+    def _shared(self, run, items: list, *context) -> list:
+        """``[run(model_index, item, *context) for item in items]``, the items split between the workers' model
+        instances (worker k takes items k, k + W, ...) and run on their threads; results in the items' order."""
+        workers = len(self._detectors)
+        if workers == 1 or len(items) < 2:
+            return [run(0, item, *context) for item in items]
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(workers, thread_name_prefix="blazepose")
+        share = min(workers, len(items))
+        futures = [self._pool.submit(lambda k: [run(k, item, *context) for item in items[k::share]], k) for k in range(share)]
+        parts = [f.result() for f in futures]
+        out = [None] * len(items)
+        for k, part in enumerate(parts):
+            out[k::share] = part
+        return out
+
+    def close(self) -> None:
+        """Stop the worker threads (they also stop with the process)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def _run_detector(self, k: int, view: _View, image) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Detections in one view, on model instance ``k`` -> scores (M,), face boxes (M, 4) px, alignment
+        keypoints (M, 4, 2) px."""
         from PIL import Image
 
         # Letterbox as ImageToTensorCalculator (keep_aspect_ratio, BORDER_ZERO): one bilinear warp (PIL fills
@@ -580,11 +631,11 @@ class BlazePoseDetector:
         data = (1 / scale, 0.0, view.x0 - pad_x / scale, 0.0, 1 / scale, view.y0 - pad_y / scale)
         canvas = image.transform((DETECTOR_SIZE, DETECTOR_SIZE), Image.Transform.AFFINE, data, Image.Resampling.BILINEAR)
         tensor = np.asarray(canvas, dtype=np.float32)[None] / 127.5 - 1.0
-        self._detector.set_tensor(self._det_in, tensor)
-        self._detector.invoke()
-        self.stats["detector_runs"] += 1
-        raw_boxes = self._detector.get_tensor(self._det_boxes)[0]
-        raw_scores = self._detector.get_tensor(self._det_scores)[0]
+        model = self._detectors[k]
+        model.set_tensor(self._det_in, tensor)
+        model.invoke()
+        raw_boxes = model.get_tensor(self._det_boxes)[0].copy()
+        raw_scores = model.get_tensor(self._det_scores)[0].copy()
         scores, boxes, kps = decode_detections(raw_boxes, raw_scores, pose_detection_anchors(), self.min_detection_score)
         scores, boxes, kps = weighted_nms(scores, boxes, kps)
 
@@ -611,10 +662,10 @@ class BlazePoseDetector:
 
         height, width = frame.shape[:2]
         image = Image.fromarray(frame)
-        all_s, all_b, all_k = [], [], []
-        for view in self.views(width, height):
-            s, b, k = self._run_detector(image, view)
-            all_s.append(s), all_b.append(b), all_k.append(k)
+        views = self.views(width, height)
+        found = self._shared(self._run_detector, views, image)
+        self.stats["detector_runs"] += len(views)
+        all_s, all_b, all_k = (list(column) for column in zip(*found))
         scores = np.concatenate(all_s)
         if scores.size == 0:
             return []
@@ -635,21 +686,28 @@ class BlazePoseDetector:
 
     def landmarks_in(self, frame: np.ndarray, roi: Roi, score: float) -> Person | None:
         """Run the landmark model in ``roi`` of an RGB frame; None when the pose is absent or implausible."""
+        person, ran = self._landmarks_on(0, (score, roi), frame)
+        self.stats["landmark_runs"] += ran
+        return person
+
+    def _landmarks_on(self, k: int, candidate: tuple[float, Roi], frame: np.ndarray) -> tuple[Person | None, bool]:
+        """:meth:`landmarks_in` on model instance ``k``; also whether the model ran."""
+        score, roi = candidate
         if not (roi.size > 4 and math.isfinite(roi.size) and math.isfinite(roi.cx) and math.isfinite(roi.cy)):
-            return None
+            return None, False
         if self.max_rotation is not None and abs(roi.rotation) > self.max_rotation:
-            return None
+            return None, False
         tensor = self._crop(frame, roi)[None] * np.float32(1 / 255.0)
-        self._landmarks.set_tensor(self._lm_in, tensor)
-        self._landmarks.invoke()
-        self.stats["landmark_runs"] += 1
-        flag = float(np.asarray(self._landmarks.get_tensor(self._lm_out["flag"])).reshape(-1)[0])
+        model = self._landmark_models[k]
+        model.set_tensor(self._lm_in, tensor)
+        model.invoke()
+        flag = float(np.asarray(model.get_tensor(self._lm_out["flag"])).reshape(-1)[0])
         if flag < self.min_presence:
-            return None
-        raw = np.asarray(self._landmarks.get_tensor(self._lm_out["landmarks"]), np.float32).reshape(NUM_LANDMARKS, 5)
+            return None, True
+        raw = np.asarray(model.get_tensor(self._lm_out["landmarks"]), np.float32).reshape(NUM_LANDMARKS, 5)
         xy = raw[:, :2] / LANDMARK_SIZE
         if self.refine:
-            heatmap = np.asarray(self._landmarks.get_tensor(self._lm_out["heatmap"]), np.float32)[0]
+            heatmap = np.asarray(model.get_tensor(self._lm_out["heatmap"]), np.float32)[0]
             xy = refine_from_heatmap(xy, heatmap)
         out = np.empty((NUM_LANDMARKS, 5), np.float32)
         out[:, :2] = roi.project(xy)
@@ -659,13 +717,15 @@ class BlazePoseDetector:
         if self.max_roi_shift is not None:
             shift = math.hypot(float(out[33, 0]) - roi.cx, float(out[33, 1]) - roi.cy) / roi.size
             if shift > self.max_roi_shift:
-                return None
-        world = np.asarray(self._landmarks.get_tensor(self._lm_out["world"]), np.float32).reshape(NUM_LANDMARKS, 3)
-        return Person(out, float(score) * flag, flag, roi, world)
+                return None, True
+        world = np.asarray(model.get_tensor(self._lm_out["world"]), np.float32).reshape(NUM_LANDMARKS, 3).copy()
+        return Person(out, float(score) * flag, flag, roi, world), True
 
     def _landmarks_all(self, frame: np.ndarray, candidates: list[tuple[float, Roi]]) -> list[Person]:
-        """The landmark model in every candidate ``(score, roi)``; the people found."""
-        return [p for score, roi in candidates if (p := self.landmarks_in(frame, roi, score)) is not None]
+        """The landmark model in every candidate ``(score, roi)`` (shared between the workers); the people found."""
+        found = self._shared(self._landmarks_on, candidates, frame)
+        self.stats["landmark_runs"] += sum(ran for _, ran in found)
+        return [p for p, _ in found if p is not None]
 
     # ---------------------------------------------------------------------------------- per frame
 

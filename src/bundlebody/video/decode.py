@@ -32,7 +32,7 @@ import numpy as np
 
 from bundlebody.errors import BundleBodyError
 
-__all__ = ["MIN_VIDEO_SIDE", "VideoInfo", "count_frames", "iter_frames", "probe", "read_frame"]
+__all__ = ["MIN_VIDEO_SIDE", "VideoInfo", "count_frames", "iter_frames", "prefetched", "probe", "read_frame"]
 
 MIN_VIDEO_SIDE = 16
 """Smallest frame width or height, px, that :func:`probe` accepts (nobody can be seen in less)."""
@@ -267,6 +267,61 @@ def iter_frames(
             yield _to_rgb(frame, autorotate)
     finally:
         container.close()
+
+
+def prefetched(frames: Iterator[np.ndarray], depth: int = 4) -> Iterator[np.ndarray]:
+    """The same items as ``frames``, produced on a thread of their own up to ``depth`` ahead, so decoding
+    overlaps whatever the consumer does with each frame (FFmpeg and the colour conversion release the GIL).
+
+    At most ``depth + 2`` frames are held at once. An error raised by ``frames`` is raised here, at the item where
+    it happened; closing this generator early (``break``, an exception in the consumer) stops the thread and
+    closes ``frames`` (its file) before returning.
+    """
+    import queue
+    import threading
+
+    if depth < 1:
+        raise ValueError(f"depth must be at least 1, got {depth}")
+    items: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                items.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for frame in frames:
+                if not put((frame, None)):
+                    break
+        except BaseException as error:  # handed to the consumer, raised there
+            put((done, error))
+            return
+        finally:
+            close = getattr(frames, "close", None)
+            if close is not None:
+                close()
+        put((done, None))
+
+    worker = threading.Thread(target=produce, name="decode", daemon=True)
+    worker.start()
+    try:
+        while True:
+            frame, error = items.get()
+            if frame is done:
+                if error is not None:
+                    raise error
+                return
+            yield frame
+    finally:
+        stop.set()
+        worker.join()
 
 
 def read_frame(path: str | os.PathLike[str], index: int, *, autorotate: bool = True) -> np.ndarray:

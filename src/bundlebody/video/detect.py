@@ -158,13 +158,14 @@ def detect_video(
     """Decode ``video`` frame by frame (``start <= i < stop``) and detect people in each frame.
 
     Returns a :class:`KeypointSequence` with the stream's image size and fps; its frame 0 is video frame
-    ``start``. ``detector`` defaults to BlazePose.
+    ``start``. ``detector`` defaults to BlazePose. Frames are decoded on a thread of their own, ahead of the
+    detector (:func:`bundlebody.video.decode.prefetched`).
     """
-    from bundlebody.video.decode import iter_frames, probe
+    from bundlebody.video.decode import iter_frames, prefetched, probe
 
     info = probe(video)
     detector = detector if detector is not None else make_detector("blazepose")
-    found = detect_frames(iter_frames(video, start, stop), detector, first_index=start, progress=progress)
+    found = detect_frames(prefetched(iter_frames(video, start, stop)), detector, first_index=start, progress=progress)
     if not found:
         raise BundleBodyError(f"no frames in the range start={start}, stop={stop}", where=str(video))
     return detections_to_sequence(found, image_size=(info.width, info.height), fps=info.fps, source=str(video))

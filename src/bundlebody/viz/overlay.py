@@ -107,7 +107,7 @@ def render_overlay(
     """
     import av
 
-    from bundlebody.video.decode import iter_frames, probe
+    from bundlebody.video.decode import iter_frames, prefetched, probe
 
     if style not in STYLES:
         raise ValueError(f"overlay style must be one of {', '.join(STYLES)}, got {style!r}")
@@ -134,7 +134,7 @@ def render_overlay(
     try:
         with av.open(str(tmp), "w") as container:
             stream = _video_stream(container, fps, width, height, preset)
-            for t, frame in enumerate(iter_frames(video)):
+            for t, frame in enumerate(prefetched(iter_frames(video))):  # decoded on a thread of its own
                 if T and t >= T:
                     break
                 if scale < 1.0:
