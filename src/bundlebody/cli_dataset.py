@@ -125,12 +125,12 @@ def show(
     out: Optional[Path] = typer.Option(None, "--out", help="The report page (default: DATASET/show/<video_id>.html)."),
 ) -> None:
     """Open one stored clip in the HTML report (its tracks' fits; the overlay when the video is readable)."""
-    from bundlebody.cli import load_body
+    from bundlebody.body.anny import AnnyBody
     from bundlebody.dataset.stats import show_clip, show_overlay
 
     try:
         page = show_clip(dataset, video_id, out)
-        overlay = show_overlay(dataset, video_id, page.with_suffix(".mp4"), body=load_body(quiet=True))
+        overlay = show_overlay(dataset, video_id, page.with_suffix(".mp4"), body=AnnyBody())  # the default model: its fits get meshes
     except BundleBodyError as error:
         _fail(error)
     typer.echo(f"wrote {page}" + (f"; overlay {overlay}" if overlay else " (no overlay: a keypoint input, or the video is not readable)"))
