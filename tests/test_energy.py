@@ -15,11 +15,12 @@ from scipy.stats import multivariate_normal
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.camera import weak_perspective_project
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig, load_settings, preset
-from bundlebody.energy import terms
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.energy.robust import Robust
 from bundlebody.errors import BundleBodyError
+from bundlebody.fitting import trajectory_length
 from bundlebody.solve.problem import TERM_NAMES, BodyParams, energy, make_problem
+from bundlebody.solve.residuals import Block, PriorTerm, Term, reprojection_block
 
 f64 = torch.float64
 
@@ -90,32 +91,63 @@ def _reprojection_case():
 def test_reprojection_energy_huber_with_confidences() -> None:
     # delta 2: frame 0: 0.5 * rho(-1) + 1 * rho(10) = 0.5 * 0.5 + 2 * (10 - 1) = 18.25
     #          frame 1: 1 * (rho(0) + rho(-3)) + 0 * rho(0.5) = 2 * (3 - 1) = 4
-    e = terms.reprojection_energy(*_reprojection_case(), weight=0.1, rho=Robust(2.0))
+    e = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0)),), 0.1).per_frame(2)
     torch.testing.assert_close(e, t([1.825, 0.4]))
 
 
 def test_reprojection_energy_hinge() -> None:
     # dead 5, delta 2: only the 10 px residual counts: a = 5 -> 2 (5 - 1) = 8
-    e = terms.reprojection_energy(*_reprojection_case(), weight=0.1, rho=Robust(2.0, dead=5.0))
+    e = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0, dead=5.0)),), 0.1).per_frame(2)
     torch.testing.assert_close(e, t([0.8, 0.0]))
+
+
+def test_truncation_caps_each_frames_unweighted_sum_then_weights_it() -> None:
+    """The robust variant's tau: frame 0's unweighted 18.25 is cut to 10, frame 1's 4 stays; then times 0.1;
+    the truncated frame is constant (no gradient)."""
+    term = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0)),), 0.1, truncation=10.0)
+    torch.testing.assert_close(term.inner(2), t([18.25, 4.0]))
+    torch.testing.assert_close(term.per_frame(2), t([1.0, 0.4]))
+    torch.testing.assert_close(term.active(2), t([0.0, 1.0]))
+
+
+@pytest.mark.parametrize("rho", [Robust(0.5), Robust(2.0, dead=1.0)])
+def test_a_blocks_derivative_is_the_gradient_of_its_penalties_and_capped_rows_have_none(rho) -> None:
+    g = torch.Generator().manual_seed(0)
+    rows = 3 * torch.randn(4, 6, generator=g, dtype=f64)
+    weight = torch.rand(4, 6, generator=g, dtype=f64)
+    cap = t([0.3, 1.0, float("inf"), 0.3, 1.0, float("inf")])
+    for block_cap in (None, cap):
+        r = rows.clone().requires_grad_(True)
+        (gradient,) = torch.autograd.grad(Block("image", r, weight, rho, block_cap).penalties().sum(), r)
+        d, c = Block("image", rows, weight, rho, block_cap).derivatives("exact")
+        torch.testing.assert_close(d, gradient, rtol=1e-12, atol=1e-15)
+        assert (c >= 0).all() and (Block("image", rows, weight, rho, block_cap).derivatives("irls")[1] >= 0).all()
+    with pytest.raises(ValueError, match="unknown residual space 'pixels'"):
+        Block("pixels", rows, weight, rho)
+
+
+def _pairs(points: torch.Tensor, space: str, weight: float, rho: Robust) -> torch.Tensor:
+    T = points.shape[0]
+    block = Block(space, (points[1:] - points[:-1]).reshape(T - 1, points[0].numel()), t(1.0), rho)
+    return Term("E_T", (block,), weight).per_frame(T)
 
 
 def test_temporal_keypoint_energy_3d() -> None:
     X = t([[[0.0, 0.0, 0.0]], [[0.01, 0.0, -0.2]], [[0.01, 0.1, -0.2]]])
     # delta 0.05: pair 1: 0.5e-4 + 0 + 0.05 (0.2 - 0.025) = 0.0088; pair 2: 0.05 (0.1 - 0.025) = 0.00375
-    e = terms.temporal_keypoint_energy(X, 5.0, Robust(0.05))
+    e = _pairs(X, "points_pair", 5.0, Robust(0.05))
     torch.testing.assert_close(e, t([0.0, 0.044, 0.01875]))
 
 
 def test_temporal_keypoint_energy_2d() -> None:
     x = t([[[0.0, 0.0], [5.0, 5.0]], [[3.0, 0.0], [5.0, 6.0]]])
     # delta 2: kp 0: rho(3) = 2 (3 - 1) = 4; kp 1: rho(1) = 0.5
-    e = terms.temporal_keypoint_energy(x, 1e-3, Robust(2.0))
+    e = _pairs(x, "image_pair", 1e-3, Robust(2.0))
     torch.testing.assert_close(e, t([0.0, 4.5e-3]))
 
 
 def test_temporal_keypoint_energy_one_frame_is_zero() -> None:
-    e = terms.temporal_keypoint_energy(t([[[1.0, 2.0, 3.0]]]), 5.0, Robust(0.05))
+    e = _pairs(t([[[1.0, 2.0, 3.0]]]), "points_pair", 5.0, Robust(0.05))
     torch.testing.assert_close(e, t([0.0]))
 
 
@@ -136,8 +168,15 @@ _CAMERAS = t([[1.0, 0.0, 0.0], [1.05, 0.3, -0.05], [1.05, 0.3, 0.5], [1.55, 0.3,
     ],
 )
 def test_temporal_camera_energy(penalise_scale: bool, cap: float | None, expected: list[float]) -> None:
-    e = terms.temporal_camera_energy(_CAMERAS, 2.0, Robust(0.1), penalise_scale=penalise_scale, translation_cap=cap)
+    rho = Robust(0.1)
+    limit = None if cap is None else torch.stack([t(float("inf")), rho.value(t(cap)), rho.value(t(cap))])
+    block = Block("camera_pair", _CAMERAS[1:] - _CAMERAS[:-1], t([1.0 if penalise_scale else 0.0, 1.0, 1.0]), rho, limit)
+    e = Term("E_Tcam", (block,), 2.0).per_frame(4)
     torch.testing.assert_close(e, 2.0 * t(expected))
+    # a capped row is constant: no gradient, no curvature
+    d, c = block.derivatives("irls")
+    if cap is not None:
+        assert d[0, 1] == 0 and c[0, 1] == 0 and d[1, 2] == 0 and d[0, 2] != 0
 
 
 def test_initialisation_energy_counts_shape_every_frame() -> None:
@@ -146,7 +185,8 @@ def test_initialisation_energy_counts_shape_every_frame() -> None:
     shape, shape_init = t([0.5, 3.0]), t([0.0, 0.0])
     # 3D (delta 0.05): frame 0: 0.5e-4; frame 1: 0.05 (0.1 - 0.025) = 0.00375
     # shape (delta 1): 0.125 + (3 - 0.5) = 2.625, times lambda_beta 0.2 = 0.525, in every frame
-    e = terms.initialisation_energy(X, X_init, shape, shape_init, 10.0, 0.2, Robust(0.05), Robust(1.0))
+    blocks = (Block("points", (X - X_init).reshape(2, -1), t(1.0), Robust(0.05)), Block("shape", (shape - shape_init)[None], t(0.2), Robust(1.0)))
+    e = Term("E_I", blocks, 10.0).per_frame(2)
     torch.testing.assert_close(e, t([10 * (0.5e-4 + 0.525), 10 * (0.00375 + 0.525)]))
 
 
@@ -157,7 +197,7 @@ def test_joint_angle_energy_vs_scipy_mixture() -> None:
     L = np.linalg.cholesky(np.linalg.inv(covs))
     prior = GaussianMixture(torch.from_numpy(np.log(w)), torch.from_numpy(means), torch.from_numpy(L))
     theta = np.array([[0.0, 0.0, 0.0], [0.5, -0.5, 0.1], [3.0, 3.0, -3.0]])
-    e = terms.joint_angle_energy(torch.from_numpy(theta), prior, 1e-4)
+    e = PriorTerm("E_J", torch.from_numpy(theta), prior, 1e-4).per_frame(3)
     logs = np.stack([np.log(w[k]) + multivariate_normal(means[k], covs[k]).logpdf(theta) for k in range(2)], -1)
     # and by hand from the densities' formula
     direct = []
@@ -186,7 +226,7 @@ def test_joint_angle_energy_is_never_negative() -> None:
                             torch.linalg.cholesky(precision))  # fmt: skip
     samples = torch.cat([prior.means, torch.randn(2000, D, dtype=torch.float64), prior.means + 1e-3 * torch.randn(3, D, dtype=torch.float64)])
     assert (prior.negative_log_likelihood(prior.means) < 0).any()
-    e = terms.joint_angle_energy(samples, prior, 1.0)
+    e = PriorTerm("E_J", samples, prior, 1.0).per_frame(len(samples))
     assert (e >= 0).all() and e.min() < 5.0
 
 
@@ -196,8 +236,8 @@ def test_trajectory_length() -> None:
     X[1, 1] = t([0.0, 0.0, 1.0])  # 1
     X[2, 0] = X[1, 0]  # 0
     X[2, 1] = X[1, 1] + t([1.0, 2.0, 2.0])  # 3
-    torch.testing.assert_close(terms.trajectory_length(X), t(4.5))
-    torch.testing.assert_close(terms.trajectory_length(X[:1]), t(0.0))
+    torch.testing.assert_close(trajectory_length(X), t(4.5))
+    torch.testing.assert_close(trajectory_length(X[:1]), t(0.0))
 
 
 # ---------------------------------------------------------------------------------- the whole energy
@@ -247,7 +287,7 @@ def test_make_problem_units(anny32, small_clip) -> None:
 
 
 def test_energy_terms_match_their_definitions(anny32, small_clip) -> None:
-    """problem.energy = the term functions applied to the problem's tensors, in reference px / normalised camera."""
+    """problem.energy = eq. 2-8 written out by hand on the problem's tensors, in reference px / normalised camera."""
     prior = _simple_prior(anny32)
     w = replace(PRESETS["h36m"], huber_2d=2.0, huber_3d=0.01)  # both Huber regions in play
     problem = _problem(anny32, small_clip, w, prior)
@@ -258,14 +298,17 @@ def test_energy_terms_match_their_definitions(anny32, small_clip) -> None:
     X = rig_keypoints(_rig(problem, params.shape), params.pose)
     x = weak_perspective_project(X, params.camera)
     T = problem.frames
+    def pairs(v: torch.Tensor) -> torch.Tensor:  # frame t holds the pair (t-1, t); frame 0 none
+        return torch.cat([torch.zeros_like(v[:1]), v[1:] - v[:-1]])
+
+    shape_part = Robust(w.huber_shape).value(params.shape - problem.init.shape).sum()
     expected = {
-        "E_R": terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, w.lambda_R, Robust(2.0)),
-        "E_I": terms.initialisation_energy(X, problem.keypoints_3d_init, params.shape, problem.init.shape,
-                                           w.lambda_I, w.lambda_beta, Robust(0.01), Robust(w.huber_shape)),  # fmt: skip
+        "E_R": w.lambda_R * (problem.confidences[..., None] * Robust(2.0).value(x - problem.keypoints_2d)).sum((-1, -2)),
+        "E_I": w.lambda_I * (Robust(0.01).value(X - problem.keypoints_3d_init).sum((-1, -2)) + w.lambda_beta * shape_part),
         "E_J": w.lambda_J * (prior.negative_log_likelihood(params.pose[:, 1:].reshape(T, -1)) - prior.nll_floor),
-        "E_T3d": terms.temporal_keypoint_energy(X, w.lambda_1, Robust(0.01)),
-        "E_T2d": terms.temporal_keypoint_energy(x, w.lambda_2, Robust(2.0)),
-        "E_Tcam": terms.temporal_camera_energy(params.camera / 225.0, w.lambda_3, Robust(w.huber_camera)),
+        "E_T3d": w.lambda_1 * Robust(0.01).value(pairs(X)).sum((-1, -2)),
+        "E_T2d": w.lambda_2 * Robust(2.0).value(pairs(x)).sum((-1, -2)),
+        "E_Tcam": w.lambda_3 * Robust(w.huber_camera).value(pairs(params.camera) / 225.0).sum(-1),
     }
     for name in TERM_NAMES:
         assert e.terms[name].shape == (T,)
@@ -355,18 +398,19 @@ def test_kinetics_energy_truncation_hinge_and_camera_cap(anny32, small_clip) -> 
     # the hinge: the untruncated E_R is the hinge reprojection energy
     X = rig_keypoints(_rig(problem, params.shape), params.pose)
     x = weak_perspective_project(X, params.camera)
-    hinge = terms.reprojection_energy(x, problem.keypoints_2d, problem.confidences, 1.0, Robust(w.hinge_huber_px, 5.0))
+    hinge = (problem.confidences[..., None] * Robust(w.hinge_huber_px, 5.0).value(x - problem.keypoints_2d)).sum((-1, -2))
     torch.testing.assert_close(e.reprojection_untruncated, hinge, rtol=1e-12, atol=0)
     # E_I is truncated per frame as well, at a level independent of the frame's own parameters
-    e_i = terms.initialisation_energy(X, problem.keypoints_3d_init, params.shape, problem.init.shape,
-                                      1.0, w.lambda_beta, rho["3d"], rho["shape"])  # fmt: skip
+    e_i = rho["3d"].value(X - problem.keypoints_3d_init).sum((-1, -2)) + w.lambda_beta * rho["shape"].value(params.shape - problem.init.shape).sum()
     assert e_i[1] > w.tau_I and e.terms["E_I"][1] == pytest.approx(w.lambda_I * w.tau_I)
     torch.testing.assert_close(e.terms["E_I"][[0, 2, 3]], w.lambda_I * e_i[[0, 2, 3]].clamp_max(w.tau_I), rtol=1e-12, atol=0)
     assert e.terms["E_I"][1] == e2.terms["E_I"][1]
     # the cap: 10 % of the image width = 90 image px = 45 reference px = 0.2 normalised units
     cap = 0.1 * 900 * 0.5 / 225.0
     assert cap == pytest.approx(0.2)
-    expected_cam = terms.temporal_camera_energy(params.camera / 225.0, w.lambda_3, rho["camera"], False, cap)
+    steps = rho["camera"].value((params.camera[1:] - params.camera[:-1]) / 225.0)[:, 1:]  # no scale penalty (kinetics)
+    capped = steps.clamp_max(rho["camera"].value(t(cap))).sum(-1)
+    expected_cam = w.lambda_3 * torch.cat([t([0.0]), capped])
     torch.testing.assert_close(e.terms["E_Tcam"], expected_cam, rtol=1e-12, atol=0)
     cap_value = rho["camera"].value(t(cap)).item()
     assert e.terms["E_Tcam"][2].item() == pytest.approx(w.lambda_3 * 2 * cap_value)  # both translations capped

@@ -14,7 +14,6 @@ import torch
 
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
-from bundlebody.energy import terms as energy_terms
 from bundlebody.energy.gmm import fit_gaussian_mixture
 from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence
 from bundlebody.solve import lm
@@ -134,11 +133,7 @@ def test_gradient_matches_autograd_kinetics_with_truncation(anny32, prior) -> No
 
     truncated_R = current.reprojection_untruncated > w.tau_R  # paper §4: unweighted error vs tau_R
     assert truncated_R[2] and truncated_R.sum() < T
-    X = current.keypoints_3d
-    rho = problem.robust_functions()
-    e_i = energy_terms.initialisation_energy(X, problem.keypoints_3d_init, params.shape, problem.init.shape,
-                                             1.0, w.lambda_beta, rho["3d"], rho["shape"])  # fmt: skip
-    truncated_I = e_i > w.tau_I
+    truncated_I = current.initialisation_untruncated > w.tau_I
     assert truncated_I[4] and truncated_I.sum() < T
     # some 2D residuals in the hinge's dead zone, some beyond it
     r2d = (current.keypoints_2d - problem.keypoints_2d)[[0, 1, 3, 4, 5]].abs()

@@ -14,7 +14,6 @@ from bundlebody.body.rig import rig_keypoints
 from bundlebody.camera import fit_weak_perspective
 from bundlebody.config import EnergyWeights, SolverConfig
 from bundlebody.energy.gmm import GaussianMixture
-from bundlebody.energy.terms import trajectory_length
 from bundlebody.errors import BundleBodyError
 from bundlebody.solve.lm import SolveReport, solve_lm
 from bundlebody.solve.problem import BodyParams, Problem, energy, make_problem, nearest_valid_frames
@@ -67,6 +66,11 @@ class Fit:
     def energy_total(self) -> float:
         return float(sum(v.sum() for v in self.energy_terms.values()))
 
+
+
+def trajectory_length(keypoints_3d: torch.Tensor) -> torch.Tensor:
+    """Denominator of E_norm (eq. 9): ``sum_t sum_i ||X_t,i - X_t-1,i||`` (m), keypoints ``(T, K, 3)``."""
+    return (keypoints_3d[1:] - keypoints_3d[:-1]).norm(dim=-1).sum()
 
 def rest_initialisation(body: BodyModel, keypoints: torch.Tensor) -> BodyParams:
     """The documented neutral start: default shape, reference pose (upright, facing the camera, arms in

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from bundlebody.config import PRESETS, EnergyWeights
-from bundlebody.energy.robust import Robust
-from bundlebody.energy.terms import reprojection_energy
+from bundlebody.solve.problem import robust_functions
+from bundlebody.solve.residuals import reprojection_error
 
 REASONS = ("selected", "crowded", "short", "E_norm", "failed", "no people")
 """Every value of ``clips.parquet``'s ``reason`` column."""
@@ -71,10 +71,10 @@ def inlier_mask(keypoints_2d, observed_2d, image_size: tuple[float, float], weig
     w = weights if weights is not None and weights.tau_R is not None else PRESETS["kinetics"]
     assert w.tau_R is not None
     scale = w.reference_image_size / float(max(image_size))
-    rho = Robust(w.hinge_huber_px, w.hinge_px) if w.reprojection == "hinge" else Robust(w.huber_2d)
+    rho = robust_functions(w)["2d"]
     fitted = torch.as_tensor(np.asarray(keypoints_2d, np.float64))
     observed = torch.as_tensor(np.asarray(observed_2d, np.float64))
-    e_r = reprojection_energy(fitted * scale, observed[..., :2] * scale, observed[..., 2], 1.0, rho)
+    e_r = reprojection_error(fitted * scale, observed[..., :2] * scale, observed[..., 2], rho)
     seen = (observed[..., 2] > 0).any(-1)
     return (seen & (e_r < w.tau_R)).numpy()
 

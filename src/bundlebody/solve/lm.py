@@ -22,9 +22,9 @@ from bundlebody.body.rig import rig_jacobians, subtree_matrix
 from bundlebody.body.rotations import wrap_rotvec
 from bundlebody.camera import project, projection_jacobians
 from bundlebody.config import SolverConfig
-from bundlebody.energy.robust import Robust
 from bundlebody.solve.blocks import ArrowSystem, damped, damping_diagonal, solve_arrow
 from bundlebody.solve.problem import BodyParams, EnergyBreakdown, Problem, energy
+from bundlebody.solve.residuals import PriorTerm
 
 
 @dataclass
@@ -236,15 +236,9 @@ class _Accumulator:
         return ArrowSystem(self.D, self.L, self.C, self.E, self.gz, self.gb)
 
 
-def _robust_parts(rho: Robust, r: torch.Tensor, curvature: str) -> tuple[torch.Tensor, torch.Tensor]:
-    return rho.derivative(r), (rho.irls_weight(r) if curvature == "irls" else rho.exact_curvature(r))
-
-
 def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> tuple[ArrowSystem, EnergyBreakdown, dict[str, float]]:
     """The Gauss-Newton system at ``params`` and the energy there (``curvature``: ``"irls"`` or ``"exact"``)."""
     t0 = time.perf_counter()
-    w = problem.weights
-    rho = problem.robust_functions()
     body = problem.body
     rig = body.keypoint_rig(params.shape, "coco17", shape_derivatives=True).to(torch.float64)
     jac = rig_jacobians(rig, params.pose, subtree=_subtree(rig))
@@ -276,46 +270,35 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
         out[..., :2] = v.reshape(v.shape[0], K, 2)
         return out.reshape(v.shape[0], r3)
 
-    X3, x2 = X.reshape(T, r3), x.reshape(T, 2 * K)
     acc = _Accumulator(T, n, S, X.dtype)
     current = energy(problem, params, rig, keypoints_3d=X)
-    none = (X.new_zeros(T, r3), X.new_zeros(T, r3))
-    none_pair = (X.new_zeros(T - 1, r3), X.new_zeros(T - 1, r3))
-    unary3, pair3 = none, none_pair
     r2 = 2 * K if perspective else r3
+    unary3, pair3 = (X.new_zeros(T, r3), X.new_zeros(T, r3)), (X.new_zeros(T - 1, r3), X.new_zeros(T - 1, r3))
     unary2, pair2 = (X.new_zeros(T, r2), X.new_zeros(T, r2)), (X.new_zeros(T - 1, r2), X.new_zeros(T - 1, r2))
-
-    if w.use_reprojection:
-        # The detection each frame is matched to at this linearisation (the inner min switches between
-        # iterations; within one, the matched frame's residuals are those of that detection).
-        r = x2 - current.detected_2d.reshape(T, 2 * K)
-        d, c = _robust_parts(rho["2d"], r, curvature)
-        conf = current.confidences.repeat_interleave(2, dim=1) * w.lambda_R
-        if w.tau_R is not None:  # truncated frames are constant: no gradient, no curvature
-            conf = conf * (current.reprojection_untruncated < w.tau_R).to(conf.dtype)[:, None]
-        unary2 = (on_rows(conf * d), on_rows(conf * c))
-    if w.use_prior:
-        r = X3 - current.init_3d.reshape(T, r3)
-        d, c = _robust_parts(rho["3d"], r, curvature)
-        scale = torch.full((T, 1), w.lambda_I, dtype=X.dtype)
-        if w.tau_I is not None:
-            scale = scale * (current.initialisation_untruncated < w.tau_I).to(X.dtype)[:, None]
-        unary3 = (scale * d, scale * c)
-        rb = params.shape - problem.init.shape
-        db, cb = _robust_parts(rho["shape"], rb, curvature)
-        k = w.lambda_beta * scale.sum()  # lambda_I lambda_beta, counted once per (untruncated) frame
-        acc.gb += k * db
-        acc.E += torch.diag(k * cb)
-        if problem.prior is not None:
-            _, grad, curv = problem.prior.nll_gradient_curvature(params.pose[:, 1:].reshape(T, -1))
-            acc.gz[:, 3 : 3 * B] += w.lambda_J * grad
-            acc.D[:, 3 : 3 * B, 3 : 3 * B] += w.lambda_J * curv
-    if w.use_temporal and T > 1:
-        d, c = _robust_parts(rho["3d"], X3[1:] - X3[:-1], curvature)
-        pair3 = (w.lambda_1 * d, w.lambda_1 * c)
-        d, c = _robust_parts(rho["2d_temporal"], x2[1:] - x2[:-1], curvature)
-        pair2 = (on_rows(w.lambda_2 * d), on_rows(w.lambda_2 * c))
-        _camera_pair(acc, problem, params, curvature, n)
+    rows_of = {"points": (unary3, lambda v: v), "image": (unary2, on_rows), "points_pair": (pair3, lambda v: v),
+               "image_pair": (pair2, on_rows)}  # fmt: skip
+    # Every term as the energy defines it (solve/problem.build_terms): each block's rho' and curvature, scaled by
+    # the term's weight in its untruncated frames, summed into the rows of its space.
+    for term in current.residuals.terms:
+        if isinstance(term, PriorTerm):
+            _, grad, curv = term.prior.nll_gradient_curvature(term.pose)
+            acc.gz[:, 3 : 3 * B] += term.weight * grad
+            acc.D[:, 3 : 3 * B, 3 : 3 * B] += term.weight * curv
+            continue
+        active = term.weight * term.active(T)  # (T,)
+        for block in term.blocks:
+            d, c = block.derivatives(curvature)
+            if block.space == "shape":  # one row set, counted in every (untruncated) frame
+                k = active.sum()
+                acc.gb += k * d[0]
+                acc.E += torch.diag(k * c[0])
+            elif block.space == "camera_pair":
+                _camera_pair(acc, active[1:, None] * d, active[1:, None] * c, problem.camera_unit, n)
+            else:
+                (gradient, weight), place = rows_of[block.space]
+                scale = (active[1:] if block.space.endswith("_pair") else active)[:, None]
+                gradient += place(scale * d)
+                weight += place(scale * c)
     if perspective:
         dx_dX, dx_dcam = projection_jacobians(X, params.camera, problem.focal, problem.principal)  # (T, K, 2, 3)
         P2 = torch.matmul(dx_dX, P.reshape(T, K, 3, 3 * B)).reshape(T, 2 * K, 3 * B)
@@ -328,25 +311,12 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
     return acc.system(), current, {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
 
 
-def _camera_pair(acc: _Accumulator, problem: Problem, params: BodyParams, curvature: str, n: int) -> None:
-    """E_T's camera part: residuals ``(Omega_t - Omega_t-1) / unit`` on the camera columns."""
-    w = problem.weights
-    unit = problem.camera_unit
-    r = (params.camera[1:] - params.camera[:-1]) / unit  # (T-1, 3)
-    rho = problem.robust_functions()["camera"]
-    d, c = _robust_parts(rho, r, curvature)
-    if w.camera_translation_cap is not None:
-        cap = w.camera_translation_cap * problem.image_size[0] * problem.pixel_scale / unit
-        capped = torch.zeros_like(r, dtype=torch.bool)
-        capped[:, 1:] = rho.value(r[:, 1:]) >= rho.value(torch.tensor(cap, dtype=r.dtype))
-        d, c = torch.where(capped, 0.0, d), torch.where(capped, 0.0, c)
-    if not w.penalise_camera_scale:
-        d[:, 0] = 0.0
-        c[:, 0] = 0.0
-    T = params.camera.shape[0]
-    J = torch.zeros(T, 3, n, dtype=r.dtype)
+def _camera_pair(acc: _Accumulator, d: torch.Tensor, c: torch.Tensor, unit: float, n: int) -> None:
+    """Rows ``(camera_t - camera_t-1) / unit`` (``d, c (T-1, 3)``) on the camera columns of frames t and t-1."""
+    T = d.shape[0] + 1
+    J = torch.zeros(T, 3, n, dtype=d.dtype)
     J[:, torch.arange(3), n - 3 + torch.arange(3)] = 1.0 / unit
-    acc.pair(J, None, w.lambda_3 * d, w.lambda_3 * c)
+    acc.pair(J, None, d, c)
 
 
 _SUBTREES: dict[int, torch.Tensor] = {}

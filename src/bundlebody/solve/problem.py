@@ -18,11 +18,11 @@ from bundlebody.body.model import BodyModel, KeypointRig
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.camera import project
 from bundlebody.config import EnergyWeights
-from bundlebody.energy import terms
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.energy.robust import Robust
 from bundlebody.errors import BundleBodyError
 from bundlebody.frames import nearest_frames
+from bundlebody.solve.residuals import Block, PriorTerm, Term, Terms, reprojection_block, reprojection_error
 
 TERM_NAMES = ("E_R", "E_I", "E_J", "E_T3d", "E_T2d", "E_Tcam")
 """Per-frame energy terms, in the order they are reported."""
@@ -100,15 +100,20 @@ class Problem:
         return 0.5 * self.weights.reference_image_size
 
     def robust_functions(self) -> dict[str, Robust]:
-        w = self.weights
-        hinge = w.reprojection == "hinge"
-        return {
-            "2d": Robust(w.hinge_huber_px, w.hinge_px) if hinge else Robust(w.huber_2d),
-            "2d_temporal": Robust(w.huber_2d),
-            "3d": Robust(w.huber_3d),
-            "camera": Robust(w.huber_camera),
-            "shape": Robust(w.huber_shape),
-        }
+        return robust_functions(self.weights)
+
+
+def robust_functions(w: EnergyWeights) -> dict[str, Robust]:
+    """The robust function of each kind of residual under weights ``w``: ``2d`` (E_R: Huber, or the paper's
+    hinge), ``2d_temporal``, ``3d``, ``camera``, ``shape``."""
+    hinge = w.reprojection == "hinge"
+    return {
+        "2d": Robust(w.hinge_huber_px, w.hinge_px) if hinge else Robust(w.huber_2d),
+        "2d_temporal": Robust(w.huber_2d),
+        "3d": Robust(w.huber_3d),
+        "camera": Robust(w.huber_camera),
+        "shape": Robust(w.huber_shape),
+    }
 
 
 def nearest_valid_frames(valid: torch.Tensor) -> torch.Tensor:
@@ -220,6 +225,7 @@ class EnergyBreakdown:
         detected_2d, confidences: ``(T, K, 2)``, ``(T, K)`` the detection each frame is matched to (the inner
             min over candidates, or the tracked detection).
         init_3d: ``(T, K, 3)`` the initial keypoints each frame is matched to in E_I.
+        residuals: the terms as built (:class:`bundlebody.solve.residuals.Terms`), for the solver.
     """
 
     terms: dict[str, torch.Tensor]
@@ -230,6 +236,7 @@ class EnergyBreakdown:
     detected_2d: torch.Tensor
     confidences: torch.Tensor
     init_3d: torch.Tensor
+    residuals: Terms | None = None
 
     @property
     def per_frame(self) -> torch.Tensor:
@@ -240,57 +247,75 @@ class EnergyBreakdown:
         return self.per_frame.sum()
 
 
+def build_terms(problem: Problem, params: BodyParams, keypoints_3d: torch.Tensor, keypoints_2d: torch.Tensor) -> Terms:
+    """Every switched-on term of eq. 1, each defined here and nowhere else (:mod:`bundlebody.solve.residuals`) at ``params`` (solver units), given its keypoints ``X (T, K, 3)`` m and
+    their projections ``x (T, K, 2)`` reference px."""
+    w = problem.weights
+    rho = problem.robust_functions()
+    X, x = keypoints_3d, keypoints_2d
+    T = problem.frames
+    out: list[Term | PriorTerm] = []
+    detected, confidence = problem.keypoints_2d, problem.confidences
+    if w.use_reprojection:
+        if problem.candidates_2d is not None:
+            # Robust variant (paper §4): inner min over the frame's detections; a frame with none keeps the tracked one.
+            cand = problem.candidates_2d
+            per = reprojection_error(x[:, None], cand[..., :2], cand[..., 2], rho["2d"]).detach()  # (T, P)
+            per = torch.where(cand[..., 2].sum(-1) > 0, per, torch.full_like(per, float("inf")))
+            best = per.argmin(1)
+            has = torch.isfinite(per.min(1).values)
+            picked = cand[torch.arange(T), best]
+            detected = torch.where(has[:, None, None], picked[..., :2], detected)
+            confidence = torch.where(has[:, None], picked[..., 2], confidence)
+        # The frame's *unweighted* error is truncated at tau_R (pixels), then weighted.
+        out.append(Term("E_R", (reprojection_block(x, detected, confidence, rho["2d"]),), w.lambda_R, w.tau_R))
+    init_3d = problem.keypoints_3d_init
+    if w.use_prior:
+        if problem.candidates_3d_init is not None:  # inner min of E_I over the initial estimates (eq. 11)
+            per = rho["3d"].value(X[:, None] - problem.candidates_3d_init).sum((-1, -2)).detach()  # (T, Q)
+            init_3d = problem.candidates_3d_init[torch.arange(T), per.argmin(1)]
+        one = X.new_ones(())
+        points = Block("points", (X - init_3d).reshape(T, -1), one, rho["3d"])
+        shape = Block("shape", (params.shape - problem.init.shape)[None], one * w.lambda_beta, rho["shape"])
+        out.append(Term("E_I", (points, shape), w.lambda_I, w.tau_I))  # eq. 8, truncated at tau_I as a whole
+        if problem.prior is not None:
+            out.append(PriorTerm("E_J", params.pose[:, 1:].reshape(T, -1), problem.prior, w.lambda_J))
+    if w.use_temporal and T > 1:
+        one = X.new_ones(())
+        out.append(Term("E_T3d", (Block("points_pair", (X[1:] - X[:-1]).reshape(T - 1, -1), one, rho["3d"]),), w.lambda_1))
+        out.append(Term("E_T2d", (Block("image_pair", (x[1:] - x[:-1]).reshape(T - 1, -1), one, rho["2d_temporal"]),), w.lambda_2))
+        unit = problem.camera_unit
+        cap = None
+        if w.camera_translation_cap is not None:  # each translation component's penalty capped (paper §4)
+            limit = w.camera_translation_cap * problem.image_size[0] * problem.pixel_scale / unit
+            capped = rho["camera"].value(torch.tensor(limit, dtype=X.dtype))
+            cap = torch.stack([torch.tensor(float("inf"), dtype=X.dtype), capped, capped])
+        scale_weight = 1.0 if w.penalise_camera_scale else 0.0
+        weight = torch.tensor([scale_weight, 1.0, 1.0], dtype=X.dtype)
+        rows = (params.camera[1:] - params.camera[:-1]) / unit
+        out.append(Term("E_Tcam", (Block("camera_pair", rows, weight, rho["camera"], cap),), w.lambda_3))
+    return Terms(tuple(out), detected, confidence, init_3d)
+
+
 def energy(problem: Problem, params: BodyParams, rig: KeypointRig, keypoints_3d: torch.Tensor | None = None) -> EnergyBreakdown:
     """The total energy of eq. 1 per frame and per term, for ``params`` (solver units) and its shape's ``rig``.
 
-    ``keypoints_3d (T, K, 3)``: the rig's keypoints at ``params.pose`` when the caller already has them.
-    Differentiable in ``params`` (and in the rig, when it was built differentiably from the shape).
+    Each term is defined once, by :func:`build_terms`. ``keypoints_3d (T, K, 3)``: the rig's
+    keypoints at ``params.pose`` when the caller already has them. Differentiable in ``params`` (and in the
+    rig, when it was built differentiably from the shape).
     """
-    w = problem.weights
-    rho = problem.robust_functions()
     X = rig_keypoints(rig, params.pose) if keypoints_3d is None else keypoints_3d
     x = project(X, params.camera, problem.focal, problem.principal)
-    zero = torch.zeros(problem.frames, dtype=X.dtype)
+    T = problem.frames
+    built = build_terms(problem, params, X, x)
+    zero = torch.zeros(T, dtype=X.dtype)
     out: dict[str, torch.Tensor] = {name: zero for name in TERM_NAMES}
-    e_r = zero
-    detected, confidence = problem.keypoints_2d, problem.confidences
-    if w.use_reprojection:
-        # Robust variant (paper §4): the frame's *unweighted* error is truncated at tau_R (pixels), then weighted.
-        if problem.candidates_2d is not None:
-            # Inner min over the frame's detections; a frame with none keeps the tracked detection.
-            cand = problem.candidates_2d
-            per = terms.reprojection_energy(x[:, None], cand[..., :2], cand[..., 2], 1.0, rho["2d"])  # (T, P)
-            per = torch.where(cand[..., 2].sum(-1) > 0, per, torch.full_like(per, float("inf")))
-            best = per.detach().argmin(1)
-            has = torch.isfinite(per.detach().min(1).values)
-            picked = cand[torch.arange(problem.frames), best]
-            detected = torch.where(has[:, None, None], picked[..., :2], detected)
-            confidence = torch.where(has[:, None], picked[..., 2], confidence)
-        e_r = terms.reprojection_energy(x, detected, confidence, 1.0, rho["2d"])
-        out["E_R"] = w.lambda_R * (e_r if w.tau_R is None else e_r.clamp_max(w.tau_R))
-    init_3d = problem.keypoints_3d_init
-    e_i = zero
-    if w.use_prior:
-        if problem.candidates_3d_init is not None:
-            per = rho["3d"].value(X[:, None] - problem.candidates_3d_init).sum((-1, -2))  # (T, Q)
-            init_3d = problem.candidates_3d_init[torch.arange(problem.frames), per.detach().argmin(1)]
-        e_i = terms.initialisation_energy(
-            X, init_3d, params.shape, problem.init.shape,
-            1.0, w.lambda_beta, rho["3d"], rho["shape"],
-        )  # fmt: skip
-        out["E_I"] = w.lambda_I * (e_i if w.tau_I is None else e_i.clamp_max(w.tau_I))
-        if problem.prior is not None:
-            out["E_J"] = terms.joint_angle_energy(params.pose[:, 1:].reshape(problem.frames, -1), problem.prior, w.lambda_J)
-    if w.use_temporal and problem.frames > 1:
-        out["E_T3d"] = terms.temporal_keypoint_energy(X, w.lambda_1, rho["3d"])
-        out["E_T2d"] = terms.temporal_keypoint_energy(x, w.lambda_2, rho["2d_temporal"])
-        cap = None
-        if w.camera_translation_cap is not None:
-            cap = w.camera_translation_cap * problem.image_size[0] * problem.pixel_scale / problem.camera_unit
-        out["E_Tcam"] = terms.temporal_camera_energy(
-            params.camera / problem.camera_unit, w.lambda_3, rho["camera"], w.penalise_camera_scale, cap
-        )
+    for term in built.terms:
+        out[term.name] = term.per_frame(T)
+    e_r, e_i = (built.get(name) for name in ("E_R", "E_I"))
     return EnergyBreakdown(
-        terms=out, keypoints_3d=X, keypoints_2d=x, reprojection_untruncated=e_r, initialisation_untruncated=e_i,
-        detected_2d=detected, confidences=confidence, init_3d=init_3d,
+        terms=out, keypoints_3d=X, keypoints_2d=x,
+        reprojection_untruncated=zero if e_r is None else e_r.inner(T),
+        initialisation_untruncated=zero if e_i is None else e_i.inner(T),
+        detected_2d=built.detected_2d, confidences=built.confidences, init_3d=built.init_3d, residuals=built,
     )  # fmt: skip
