@@ -158,34 +158,62 @@ class RigPose:
     heads: torch.Tensor
 
 
-def _levels(parents: torch.Tensor) -> list[torch.Tensor]:
-    """Bones grouped by depth, so the kinematic chain takes one batched product per level."""
+def depth_levels(parents) -> list[torch.Tensor]:
+    """Bones grouped by depth in the tree (parents first), so the kinematic chain takes one batched product per
+    level; ``parents`` a sequence or tensor of parent indices (-1 for the root)."""
     depth: list[int] = []
-    for p in parents.tolist():
+    for p in (parents.tolist() if isinstance(parents, torch.Tensor) else list(parents)):
         depth.append(0 if p < 0 else depth[p] + 1)
     return [torch.tensor([b for b, d in enumerate(depth) if d == lv]) for lv in range(max(depth) + 1)]
 
 
+def forward_kinematics(
+    rotations: torch.Tensor,
+    heads: torch.Tensor,
+    parents,
+    model_to_camera: torch.Tensor,
+    translation: torch.Tensor | None = None,
+    levels: list[torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The one forward kinematics of every body model and of training, in world-aligned local axes ("local-ref").
+
+    ``M_0 = D_0 C``, ``h_0 = translation`` (0 if None); ``G_c = M_p D_c = M_c``, ``h_c = h_p + M_p (q_c - q_p)``.
+
+    Args:
+        rotations: ``(T, B, 3, 3)`` each bone's rotation ``D``.
+        heads: ``(B, 3)`` or ``(T, B, 3)`` the bones' reference heads ``q``, model axes, m.
+        parents: parent index of each bone (-1 for the root), parents first.
+        model_to_camera: ``(3, 3)`` ``C``.
+        translation: ``(T, 3)`` the root's head, m.
+        levels: :func:`depth_levels` of ``parents`` (computed when None).
+
+    Returns:
+        ``orientations M (T, B, 3, 3)`` (model -> camera axes), ``pre_orientations G (T, B, 3, 3)`` (``D_0`` for
+        the root, else ``M_p D_c``), ``heads h (T, B, 3)`` camera frame, m.
+    """
+    T, B = rotations.shape[:2]
+    parents_t = torch.as_tensor(parents, dtype=torch.long) if not isinstance(parents, torch.Tensor) else parents
+    levels = depth_levels(parents_t) if levels is None else levels
+    q = heads.to(rotations.dtype)
+    M = rotations.new_empty(T, B, 3, 3)
+    G = torch.empty_like(M)
+    H = rotations.new_empty(T, B, 3)
+    G[:, 0] = rotations[:, 0]
+    M[:, 0] = rotations[:, 0] @ model_to_camera.to(rotations.dtype)
+    H[:, 0] = 0.0 if translation is None else translation.to(rotations.dtype)
+    for bones in levels[1:]:
+        par = parents_t[bones]
+        Mp = M[:, par]
+        G[:, bones] = Mp @ rotations[:, bones]
+        M[:, bones] = G[:, bones]
+        H[:, bones] = H[:, par] + (Mp @ (q[..., bones, :] - q[..., par, :])[..., None]).squeeze(-1)
+    return M, G, H
+
+
 def pose_rig(rig: KeypointRig, pose: torch.Tensor, translation: torch.Tensor | None = None) -> RigPose:
     """Forward kinematics of the rig: ``pose (T, B, 3)`` axis-angle, ``translation (T, 3)`` m -> RigPose."""
-    T, B = pose.shape[0], rig.bone_count
     D = rotvec_to_rotmat(pose)
-    parents = rig.parents
-    q = rig.heads.to(pose.dtype)
-    C = rig.model_to_camera.to(pose.dtype)
-    M = torch.empty(T, B, 3, 3, dtype=pose.dtype, device=pose.device)
-    G = torch.empty_like(M)
-    H = torch.empty(T, B, 3, dtype=pose.dtype, device=pose.device)
-    levels = _levels(parents)
-    G[:, 0] = D[:, 0]
-    M[:, 0] = D[:, 0] @ C
-    H[:, 0] = 0.0 if translation is None else translation
-    for bones in levels[1:]:
-        par = parents[bones]
-        Mp = M[:, par]
-        G[:, bones] = Mp @ D[:, bones]
-        M[:, bones] = G[:, bones]
-        H[:, bones] = H[:, par] + (Mp @ (q[bones] - q[par])[None, :, :, None]).squeeze(-1)
+    M, G, H = forward_kinematics(D, rig.heads, rig.parents, rig.model_to_camera, translation)
     return RigPose(rotations=D, orientations=M, pre_orientations=G, heads=H)
 
 
@@ -278,7 +306,7 @@ def _shape_jacobian(rig: KeypointRig, posed: RigPose, dtype: torch.dtype) -> tor
     S = dq.shape[-1]
     dH = torch.zeros(T, B, 3, S, dtype=dtype)
     parents = rig.parents
-    for bones in _levels(parents)[1:]:
+    for bones in depth_levels(parents)[1:]:
         par = parents[bones]
         dH[:, bones] = dH[:, par] + posed.orientations[:, par] @ (dq[bones] - dq[par])[None]
     w = rig.weights.to(dtype)

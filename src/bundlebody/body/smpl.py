@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from bundlebody.body.model import COCO17_NAMES, STD17_NAMES, BodyOutput, KeypointRig
-from bundlebody.body.rig import LbsRigInputs, build_keypoint_rig
+from bundlebody.body.rig import LbsRigInputs, build_keypoint_rig, depth_levels, forward_kinematics
 from bundlebody.body.rotations import rotvec_to_rotmat
 from bundlebody.errors import BundleBodyError
 
@@ -640,7 +640,7 @@ class SmplBody:
         self._j_shapedirs = as_t(np.einsum("jv,vxs->jxs", data.j_regressor, shapedirs))  # (J, 3, S)
         self.faces = torch.as_tensor(data.faces, dtype=torch.long)
         self.model_to_camera = torch.tensor(MODEL_TO_CAMERA, dtype=dtype)
-        self._levels = _depth_levels(data.parents)
+        self._levels = depth_levels(data.parents)
 
         face_ids = dict(FACE_VERTEX_IDS[data.family])
         if face_vertex_ids is not None:
@@ -775,16 +775,7 @@ class SmplBody:
         J = joints.shape[0]
         if J > B:
             D = torch.cat((D, torch.eye(3, dtype=D.dtype).expand(T, J - B, 3, 3)), dim=1)
-        parents = torch.tensor(self.bone_parents)
-        M = D.new_empty(T, J, 3, 3)
-        H = D.new_empty(T, J, 3)
-        M[:, 0] = D[:, 0] @ self.model_to_camera
-        H[:, 0] = 0.0 if translation is None else translation.to(D.dtype)
-        for bones in self._levels[1:]:
-            par = parents[bones]
-            Mp = M[:, par]
-            M[:, bones] = Mp @ D[:, bones]
-            H[:, bones] = H[:, par] + (Mp @ (joints[bones] - joints[par])[None, :, :, None]).squeeze(-1)
+        M, _, H = forward_kinematics(D, joints, self.bone_parents, self.model_to_camera, translation, self._levels)
         return M, H
 
     def keypoint_rig(
@@ -819,11 +810,3 @@ class SmplBody:
         return LbsRigInputs(
             parents=self.bone_parents, reference_heads=joints, point_weights=spec.point_weights, point_offsets=offsets
         )
-
-
-def _depth_levels(parents: tuple[int, ...]) -> list[torch.Tensor]:
-    """Joints grouped by depth in the tree (one batched product per level)."""
-    depth: list[int] = []
-    for p in parents:
-        depth.append(0 if p < 0 else depth[p] + 1)
-    return [torch.tensor([j for j, d in enumerate(depth) if d == level]) for level in range(max(depth) + 1)]

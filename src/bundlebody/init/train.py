@@ -34,8 +34,8 @@ camera). The predicted shape enters the keypoints through a **linear approximati
 sample's own (anchor) shape**: ``heads(s) = heads(a) + dheads(a) (s - a)``, the same for the offsets,
 with the exact rig and its shape Jacobian at the anchor precomputed (``keypoint_rig(a)``); it is exact
 at the true shape and first-order accurate near it, and costs no rig build per batch. The kinematics
-(``batched_keypoints``) are ``rig_keypoints``' chain written for one rig per sample (a test checks
-that the two agree).
+(``batched_keypoints``) are the body models' own (``body.rig.forward_kinematics``) with one rig per
+sample (a test checks that the two agree).
 
 Evaluation (``evaluate``): the held-out sequences of the same split, each seen by ``eval_cameras``
 fixed virtual cameras with the noise on, predicted clip by clip with ``Lifter.predict``; MPJPE and
@@ -61,6 +61,7 @@ import torch
 
 from bundlebody.body.anny import ANNY_OPTIMISED_BONES
 from bundlebody.body.model import COCO17_FLIP, LIMB12_STD17
+from bundlebody.body.rig import forward_kinematics
 from bundlebody.body.rotations import rotvec_to_rotmat
 from bundlebody.errors import BundleBodyError
 from bundlebody.init.lifter import (
@@ -280,14 +281,7 @@ def batched_keypoints(
 
     ``M_0 = D_0 C``, ``h_0 = 0``; ``M_b = M_p D_b``, ``h_b = h_p + M_p (q_b - q_p)``; ``x_k = sum_b w_kb h_b + M_b r_kb``.
     """
-    N, B = rotations.shape[:2]
-    M: list[torch.Tensor] = [rotations[:, 0] @ model_to_camera]
-    H: list[torch.Tensor] = [rotations.new_zeros(N, 3)]
-    for b in range(1, B):
-        p = parents[b]
-        H.append(H[p] + (M[p] @ (heads[:, b] - heads[:, p])[..., None]).squeeze(-1))
-        M.append(M[p] @ rotations[:, b])
-    Ms, Hs = torch.stack(M, 1), torch.stack(H, 1)
+    Ms, _, Hs = forward_kinematics(rotations, heads, parents, model_to_camera)
     return torch.einsum("kb,nbx->nkx", weights, Hs) + torch.einsum("nbxy,nkby->nkx", Ms, offsets)
 
 
