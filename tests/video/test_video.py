@@ -34,7 +34,7 @@ from bundlebody.video.track import (
     track_sequence,
 )
 
-VIDEOS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "videos"
+VIDEOS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "videos"
 P2S_SINGLE = VIDEOS / "pose2sim" / "Demo_SinglePerson" / "videos" / "cam01.mp4"
 P2S_MULTI = VIDEOS / "pose2sim" / "Demo_MultiPerson" / "videos" / "cam01.mp4"
 SPORTS2D = VIDEOS / "sports2d" / "demo.mp4"

@@ -48,7 +48,7 @@ RT1_CMU_HDM05 = (
 )
 RT1_CMU_HDM05_FRAMES = 13579
 
-SHARED_TOOL = Path(__file__).resolve().parents[1].parent / "shared" / "tools" / "prior_health.py"
+SHARED_TOOL = Path(__file__).resolve().parents[2].parent / "shared" / "tools" / "prior_health.py"
 
 
 def _mixture(figures: tuple[ComponentFigures, ...], dim: int = 45) -> GaussianMixture:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from smpl_synthetic import FACE_IDS, synthetic_arrays, write_npz  # noqa: E402
 

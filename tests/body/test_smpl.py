@@ -16,7 +16,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from smpl_synthetic import FACE_IDS, dense_arrays, synthetic_arrays, write_chumpy_pickle, write_npz  # noqa: E402
 

@@ -20,7 +20,7 @@ from bundlebody.errors import BundleBodyError
 from bundlebody.io.keypoints import read_keypoints
 from bundlebody.video.detect import BACKENDS, Detections, Detector, detect_video, make_detector
 
-VIDEOS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "videos"
+VIDEOS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "videos"
 P2S_SINGLE = VIDEOS / "pose2sim" / "Demo_SinglePerson" / "videos" / "cam01.mp4"
 P2S_MULTI = VIDEOS / "pose2sim" / "Demo_MultiPerson" / "videos" / "cam01.mp4"
 VTEST = VIDEOS / "opencv" / "vtest.avi"

@@ -38,7 +38,7 @@ from bundlebody.motion import (
     y_up_to_z_up,
 )
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
+MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mocap"
 needs_data = pytest.mark.skipif(not MOCAP.is_dir(), reason=f"shared mocap data not found at {MOCAP}")
 
 POS_TOL_MM = 0.01  # see the module docstring: float32 storage bounds the agreement to < 0.001 mm
