@@ -31,6 +31,7 @@ def build(
     preset_name: str = typer.Option("h36m", "--preset", help="Energy weights: h36m or kinetics."),
     focal: Optional[str] = typer.Option(None, "--focal", help="none | auto | PX (default: auto for videos, none for keypoint files)."),
     backend: str = typer.Option("blazepose", "--backend", help="Detector for video inputs: blazepose or yolo (AGPL-3.0, opt-in extra)."),
+    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="BlazePose's person detector on every N-th frame, people followed by their landmarks between (default 1: every frame; see 'bundlebody fit --help')."),
     clip_seconds: Optional[float] = typer.Option(None, "--clip-seconds", help="Split inputs into clips of this many seconds (the paper's Kinetics clips: 10)."),
     overlay: bool = typer.Option(False, "--overlay", help="Also render each video clip's overlay (costs more than fitting)."),
     keep_rejected: bool = typer.Option(False, "--keep-rejected", help="Also store the frames of tracks that failed selection."),
@@ -55,6 +56,11 @@ def build(
             raise BundleBodyError(f"must be > 0, got {clip_seconds}", where="--clip-seconds")
         if backend not in ("blazepose", "yolo"):
             raise BundleBodyError(f"unknown backend {backend!r} (blazepose | yolo)", where="--backend")
+        if detect_every is not None:
+            if not 1 <= detect_every <= 10_000:
+                raise BundleBodyError(f"must be a whole number from 1 to 10,000, got {detect_every}", where="--detect-every")
+            if backend != "blazepose":
+                raise BundleBodyError("--detect-every sets BlazePose's detector; it needs --backend blazepose", where="--detect-every")
         for path, option in ((lifter, "--lifter"), (prior, "--prior")):
             if path is not None and not path.is_file():
                 raise BundleBodyError("not a file", where=f"{option} {path}")
@@ -76,7 +82,8 @@ def build(
             weights, solver = load_settings(config, weights, solver)
         settings = BuildSettings(preset=preset_name, weights=weights, solver=solver, focal=focal, backend=backend, max_people=max_people,
                                  clip_seconds=clip_seconds, lifter=str(lifter.resolve()) if lifter else None,
-                                 prior=str(prior.resolve()) if prior else None, overlay=overlay)  # fmt: skip
+                                 prior=str(prior.resolve()) if prior else None, overlay=overlay,
+                                 **({} if detect_every is None else {"detect_every": detect_every}))  # fmt: skip
         bar = None
         if not quiet:
             from tqdm import tqdm

@@ -149,7 +149,8 @@ def test_address_cluster_and_a_sigkilled_worker(inputs, reference, tmp_path):
 
 def test_bad_options_are_one_line_errors(inputs, tmp_path):
     for extra, text in ((["--workers", "0"], "--workers"), (["--clip-seconds", "-1"], "--clip-seconds"),
-                        (["--enorm-threshold", "nan"], "enorm_threshold"), (["--lifter", str(tmp_path)], "--lifter")):  # fmt: skip
+                        (["--enorm-threshold", "nan"], "enorm_threshold"), (["--lifter", str(tmp_path)], "--lifter"),
+                        (["--detect-every", "0"], "--detect-every"), (["--detect-every", "5", "--backend", "yolo"], "--detect-every")):  # fmt: skip
         done = subprocess.run([str(BIN / "bundlebody"), "dataset", "build", str(inputs), "--out", str(tmp_path / "D"), *extra],
                               capture_output=True, text=True, timeout=120)  # fmt: skip
         assert done.returncode == 2 and text in done.stderr and "Traceback" not in done.stderr, done.stderr

@@ -89,6 +89,7 @@ def test_plan_splits_keypoint_inputs_and_records_unreadable_ones(tmp_path):
     whole, _ = plan([tmp_path / "walk.npz"], BuildSettings())
     assert len(whole) == 1 and whole[0].stop is None
     assert BuildSettings(clip_seconds=1.0).hash != BuildSettings().hash == BuildSettings().hash
+    assert BuildSettings(detect_every=5).hash != BuildSettings().hash  # other detections, other fits
 
 
 def test_the_settings_hash_covers_the_trackers_version(monkeypatch):
