@@ -106,7 +106,8 @@ def _accumulate_normals(vertices, faces, out) -> None:  # pragma: no cover - com
 class MeshFrames:
     """The screen meshes of several tracks at each video frame, skinned a chunk of frames at a time.
 
-    Frames are asked for in increasing order (as a video is written); each track keeps one chunk.
+    Frames are asked for in increasing order (as a video is written); each track keeps one chunk (~10 MB for
+    Anny) while it is in view, none outside its span.
     """
 
     def __init__(self, body: BodyModel, tracks: Sequence[TrackBody], scale: float = 1.0, chunk: int = CHUNK_FRAMES):
@@ -120,6 +121,7 @@ class MeshFrames:
         for k, track in enumerate(self.tracks):
             local = t - track.first_frame
             if not 0 <= local < track.frames:
+                self._cached[k] = None  # a finished track holds no memory (a crowd's tracks come and go)
                 meshes.append(None)
                 continue
             points, normals = self._frame(k, local)
