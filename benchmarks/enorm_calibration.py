@@ -43,7 +43,7 @@ from bundlebody.body.model import LIMB12_STD17  # noqa: E402
 from bundlebody.body.rig import rig_keypoints  # noqa: E402
 from bundlebody.config import preset  # noqa: E402
 from bundlebody.eval import metrics  # noqa: E402
-from bundlebody.eval.mocap_benchmark import STD17_HIPS, make_benchmark_clip  # noqa: E402
+from bundlebody.experiments.mocap_benchmark import STD17_HIPS, make_benchmark_clip  # noqa: E402
 from bundlebody.fit_video import inlier_frames  # noqa: E402
 from bundlebody.fitting import fit_keypoints  # noqa: E402
 from bundlebody.init.lifter import lifter_initialisation  # noqa: E402

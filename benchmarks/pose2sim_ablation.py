@@ -32,7 +32,7 @@ from bundlebody.body.anny import AnnyBody  # noqa: E402
 from bundlebody.camera import project, resolve_focal  # noqa: E402
 from bundlebody.config import SolverConfig, preset  # noqa: E402
 from bundlebody.eval.metrics import _similarity_align, pa_mpjpe, summarise  # noqa: E402
-from bundlebody.eval.pose2sim_check import (  # noqa: E402
+from bundlebody.experiments.pose2sim_check import (  # noqa: E402
     BODY_JOINTS,
     CLIPS,
     MIN_CONFIDENCE,
@@ -123,7 +123,7 @@ def run_setting(body, prior, clip_data, spec: dict, clip: str) -> dict:
     seq = _subsample(seq, step)
     frames = np.arange(0, reference.points.shape[0], step)
     ref_pts = reference.points[frames]
-    from bundlebody.eval.pose2sim_check import Reference
+    from bundlebody.experiments.pose2sim_check import Reference
 
     ref = Reference(ref_pts, reference.error_px[frames], reference.views[frames], reference.members[frames])
     tracks = track_people(seq, min_length=min(10, seq.num_frames))
@@ -212,7 +212,7 @@ def diagnose(work: Path, data: Path | None) -> None:
     swaps (detection > 20 px nearer the other side's reference), and the lifter's PA error per joint split
     into its systematic part (length of the mean residual over the clip) and by camera axis."""
     from bundlebody.body.rig import rig_keypoints
-    from bundlebody.eval.pose2sim_check import COCO_FLIP
+    from bundlebody.experiments.pose2sim_check import COCO_FLIP
 
     names = ["nose", "leye", "reye", "lear", "rear", "lsho", "rsho", "lelb", "relb", "lwri", "rwri", "lhip", "rhip",
              "lkne", "rkne", "lank", "rank"]  # fmt: skip

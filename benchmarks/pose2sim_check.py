@@ -1,6 +1,6 @@
 """Pose2Sim 4-view check (issue 6, item 7): monocular cam01 fits against a triangulated 4-view reference.
 
-See :mod:`bundlebody.eval.pose2sim_check` for the method. Detections (BlazePose, all four views) and the
+See :mod:`bundlebody.experiments.pose2sim_check` for the method. Detections (BlazePose, all four views) and the
 cam01 fit are cached under ``--work``, so a rerun only re-triangulates and re-scores (``--refit`` fits
 again).
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from bundlebody.eval.pose2sim_check import CLIPS, run_check  # noqa: E402
+from bundlebody.experiments.pose2sim_check import CLIPS, run_check  # noqa: E402
 from bundlebody.io.atomic import atomic_write_json  # noqa: E402
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from bundlebody.eval.metrics import pa_mpjpe, paired_difference, summarise
-from bundlebody.eval.pose2sim_check import BODY_JOINTS, CHANGE_BLOCK, CLIPS, clip_reference, match_reference, run_check
+from bundlebody.experiments.pose2sim_check import BODY_JOINTS, CHANGE_BLOCK, CLIPS, clip_reference, match_reference, run_check
 
 ROOT = Path(__file__).resolve().parent
 BLAZE_TO_COCO = [0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28]

@@ -23,7 +23,7 @@ from bundlebody.body.anny import AnnyBody  # noqa: E402
 from bundlebody.body.model import LIMB12_STD17  # noqa: E402
 from bundlebody.body.rig import rig_keypoints  # noqa: E402
 from bundlebody.config import PRESETS, SolverConfig  # noqa: E402
-from bundlebody.eval.mocap_benchmark import make_benchmark_clip  # noqa: E402
+from bundlebody.experiments.mocap_benchmark import make_benchmark_clip  # noqa: E402
 from bundlebody.fitting import fit_keypoints  # noqa: E402
 from bundlebody.init.lifter import lifter_initialisation  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402

@@ -30,7 +30,7 @@ import torch  # noqa: E402
 
 from bundlebody.body.anny import AnnyBody  # noqa: E402
 from bundlebody.config import preset  # noqa: E402
-from bundlebody.eval.mocap_benchmark import average_rows, make_benchmark_clip, run_rows  # noqa: E402
+from bundlebody.experiments.mocap_benchmark import average_rows, make_benchmark_clip, run_rows  # noqa: E402
 from bundlebody.init.lifter import lifter_initialisation  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
 

@@ -84,7 +84,7 @@ def hdm05_files(mocap: Path, subjects: tuple[str, ...]) -> list[Path]:
 
 def _pool_part(args: tuple[list[tuple[int, str]], str]) -> dict[str, np.ndarray]:
     from bundlebody.body.anny import AnnyBody
-    from bundlebody.eval.mocap_benchmark import make_benchmark_clip, write_observations
+    from bundlebody.experiments.mocap_benchmark import make_benchmark_clip, write_observations
 
     items, obs = args
     torch.set_num_threads(1)
@@ -229,8 +229,8 @@ def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets:
 
 # ------------------------------------------------------------------------------------------ evaluation
 def eval_clips(body, mocap: Path):
-    from bundlebody.eval.mocap_benchmark import make_benchmark_clip
-    from bundlebody.eval.real_cameras import aist_view_clips
+    from bundlebody.experiments.mocap_benchmark import make_benchmark_clip
+    from bundlebody.experiments.real_cameras import aist_view_clips
 
     sets = {}
     dg = hdm05_files(mocap, (HELD_OUT_ACTOR,))
@@ -249,7 +249,7 @@ def _eval_part(args: tuple[str, list[tuple[str, str | None]]]) -> dict:
     import pickle
 
     from bundlebody.body.anny import AnnyBody
-    from bundlebody.eval.mocap_benchmark import average_rows, run_rows
+    from bundlebody.experiments.mocap_benchmark import average_rows, run_rows
     from bundlebody.init.lifter import lifter_initialisation
     from bundlebody.prior.files import load_pose_prior
 

@@ -808,7 +808,7 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     from tqdm import tqdm
 
     from bundlebody.config import SolverConfig, load_settings, preset, settings_dict
-    from bundlebody.eval.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, make_benchmark_clip, run_rows
+    from bundlebody.experiments.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, make_benchmark_clip, run_rows
     from bundlebody.io.atomic import atomic_write_json
 
     if observation not in ("gt", "detector"):
@@ -840,7 +840,7 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     for f in tqdm(files, desc="sequences", disable=quiet):
         clip = make_benchmark_clip(body, f, observation, fps, seed, max_frames=max_frames)
         if write_observations is not None:
-            from bundlebody.eval.mocap_benchmark import write_observations as write_clip_observations
+            from bundlebody.experiments.mocap_benchmark import write_observations as write_clip_observations
 
             write_clip_observations(clip, write_observations)
         result, _ = run_rows(body, clip, initialise, prior, chosen, weights, solver_config, focal_px=focal_px)
@@ -871,8 +871,8 @@ def benchmark_aist(
 ) -> None:
     """Real cameras: project the sequence's real 3D keypoints into each calibrated camera, fit from each view."""
     try:
-        from bundlebody.eval.mocap_benchmark import ROWS, run_rows
-        from bundlebody.eval.real_cameras import aist_view_clips
+        from bundlebody.experiments.mocap_benchmark import ROWS, run_rows
+        from bundlebody.experiments.real_cameras import aist_view_clips
         from bundlebody.init.lifter import lifter_initialisation
         from bundlebody.io.atomic import atomic_write_json
 

@@ -188,7 +188,7 @@ def test_bad_field_names_file_and_camera(tmp_path, shared_data):
 @pytest.mark.slow
 def test_pose2sim_check_end_to_end(shared_data, tmp_path):
     """The whole check on the first frames of the single-person demo (BlazePose on 4 views, one cam01 fit)."""
-    from bundlebody.eval.pose2sim_check import run_check
+    from bundlebody.experiments.pose2sim_check import run_check
 
     root = shared_data / "videos" / "pose2sim"
     if not (root / "Demo_SinglePerson").exists():
@@ -212,7 +212,7 @@ def test_pose2sim_check_end_to_end(shared_data, tmp_path):
 def test_a_track_that_starts_late_is_matched_on_its_own_frames():
     """``match_reference(first_frame=f)``: a fit covering frames f.. is compared with the reference at the
     same clip frames (the Pose2Sim check assumed every fit started at frame 0)."""
-    from bundlebody.eval.pose2sim_check import Reference, match_reference
+    from bundlebody.experiments.pose2sim_check import Reference, match_reference
     from bundlebody.eval.triangulation import PinholeCamera
 
     camera = PinholeCamera("cam", (1000, 1000), K=np.array([[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]), R=np.eye(3),

@@ -32,7 +32,7 @@ def observations(shared_data, tmp_path_factory, anny32):
 
 
 def test_written_observations_are_the_benchmarks_clip(observations, shared_data, anny32):
-    from bundlebody.eval.mocap_benchmark import make_benchmark_clip
+    from bundlebody.experiments.mocap_benchmark import make_benchmark_clip
 
     written = observations / "pool" / "test_walking_10.json"
     assert written.is_file() and sorted(p.name for p in (observations / "pool").iterdir()) == ["test_walking_10.json"]

@@ -10,7 +10,7 @@ Pure numpy. Conventions:
 
 :func:`read_qualisys_calibration` reads a Qualisys ``.qca.txt`` XML file (the Pose2Sim demos'
 ``calibration/Calib.qca.txt``). What its fields mean was established by reprojection of real
-detections (BlazePose on the four Pose2Sim demo views, see :mod:`bundlebody.eval.pose2sim_check` and
+detections (BlazePose on the four Pose2Sim demo views, see :mod:`bundlebody.experiments.pose2sim_check` and
 docs/RESULTS.md), not taken on trust:
 
 * focal length and principal point are stored in 1/64 px: ``f = focalLength{U,V} / 64``,

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bundlebody.cli import app
-from bundlebody.eval.mocap_benchmark import ROWS, make_benchmark_clip, run_rows
+from bundlebody.experiments.mocap_benchmark import ROWS, make_benchmark_clip, run_rows
 from bundlebody.eval.observations import detector_observations, gt_observations
 from bundlebody.fitting import rest_initialisation
 
@@ -76,7 +76,7 @@ def test_bad_benchmark_input(sequence, tmp_path):
 
 
 def test_aist_views_project_into_the_real_images(anny32, shared_data):
-    from bundlebody.eval.real_cameras import aist_view_clips, project, read_aist_setting
+    from bundlebody.experiments.real_cameras import aist_view_clips, project, read_aist_setting
 
     setting = shared_data / "mocap" / "raw" / "aistpp" / "setting1.json"
     cameras = read_aist_setting(setting)
@@ -92,7 +92,7 @@ def test_aist_views_project_into_the_real_images(anny32, shared_data):
 
 def test_bad_camera_file(tmp_path):
     from bundlebody.errors import BundleBodyError
-    from bundlebody.eval.real_cameras import read_aist_setting
+    from bundlebody.experiments.real_cameras import read_aist_setting
 
     bad = tmp_path / "setting.json"
     bad.write_text('[{"name": "c01"}]')

@@ -17,7 +17,7 @@ import torch
 from bundlebody.body.model import BodyModel
 from bundlebody.body.rotations import rotvec_to_rotmat
 from bundlebody.errors import BundleBodyError
-from bundlebody.eval.mocap_benchmark import BenchmarkClip, _residual, view_retargeted
+from bundlebody.experiments.mocap_benchmark import BenchmarkClip, _residual, view_retargeted
 from bundlebody.eval.observations import gt_observations
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import camera_targets, retarget
