@@ -107,3 +107,18 @@ def test_video_with_no_people_gives_an_empty_but_valid_result(tmp_path, frames):
     assert summary["frames"] == frames and summary["tracks"] == []
     assert (out / "overlay.mp4").exists() and (out / "contact_sheet.png").exists()
     assert not list(out.rglob("*.tmp*"))
+
+
+def test_a_ready_detector_is_used_as_given(multi_person, anny32, tmp_path):
+    """fit_video(detector=...): the caller's detector runs (here tracking mode on one instance), not one made
+    from backend / detect_every; the summary says which detect_every ran; --overlay-style skeleton is kept."""
+    from bundlebody.config import PRESETS, SolverConfig
+    from bundlebody.fit_video import fit_video
+    from bundlebody.video.blazepose import BlazePoseDetector
+
+    detector = BlazePoseDetector(workers=1, detect_every=4)
+    summary = fit_video(multi_person, tmp_path / "o", anny32, PRESETS["h36m"], SolverConfig(max_iterations=5), max_frames=8,
+                        detector=detector, overlay_style="skeleton")  # fmt: skip
+    assert summary["detect_every"] == 4 and summary["frames"] == 8 and summary["overlay_style"] == "skeleton"
+    assert 0 < detector.stats["detector_runs"] < 8 * 9  # keyframes only (9 passes each), not every frame
+    detector.close()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -14,6 +14,10 @@ from PIL import Image, ImageDraw
 from bundlebody.io.atomic import atomic_write_bytes
 from bundlebody.viz.plots import COCO17_EDGES
 from bundlebody.viz.raster import draw_meshes
+
+if TYPE_CHECKING:  # pragma: no cover
+    from bundlebody.body.model import BodyModel
+    from bundlebody.viz.mesh import TrackBody
 
 MAX_SIDE = 1280
 """Default longest side of the overlay video, px: a 1080 x 1920 video is drawn at 724 x 1280."""
@@ -88,8 +92,8 @@ def render_overlay(
     frames: int | None = None,
     max_side: int | None = MAX_SIDE,
     preset: str | None = ENCODER_PRESET,
-    body=None,
-    bodies: Sequence | None = None,
+    body: BodyModel | None = None,
+    bodies: Sequence[TrackBody] | None = None,
     style: str = "mesh",
 ) -> None:
     """Write ``out_video`` (H.264 or MPEG-4, yuv420p) and ``out_sheet`` (PNG grid) atomically.
