@@ -149,7 +149,6 @@ def test_sigkill_at_each_write_fit_step_leaves_the_old_or_the_new_pair(clip, tmp
 
 
 def test_a_second_video_into_an_old_out_leaves_only_its_own_files(clip, old_result, tmp_path):
-    import shutil
 
     video, two, one = clip
     out = tmp_path / "out"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import List, Optional
 
@@ -42,8 +41,6 @@ def build(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Fit every person of every input on Ray, select by E_norm and the inlier test, write Parquet tables."""
-    from dataclasses import replace
-
     from bundlebody.config import SolverConfig, load_settings, preset
     from bundlebody.dataset.engine import build as run_build
     from bundlebody.dataset.job import BuildSettings

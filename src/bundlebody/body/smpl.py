@@ -625,8 +625,7 @@ class SmplBody:
         inf = torch.full((S,), float("inf"), dtype=dtype)
         self.native_shape_range: tuple[torch.Tensor, torch.Tensor] = (-inf, inf.clone())
         self.keypoint_sets: dict[str, tuple[str, ...]] = {"coco17": COCO17_NAMES, "std17": STD17_NAMES}
-        N, J = data.v_template.shape[0], len(data.parents)
-        self.vertex_count = N
+        N = self.vertex_count = data.v_template.shape[0]
 
         as_t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)  # noqa: E731
         shapedirs = data.shapedirs[:, :, :S]

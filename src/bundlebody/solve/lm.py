@@ -20,7 +20,7 @@ import torch
 
 from bundlebody.body.rig import rig_jacobians, subtree_matrix
 from bundlebody.body.rotations import wrap_rotvec
-from bundlebody.camera import project, projection_jacobians
+from bundlebody.camera import projection_jacobians
 from bundlebody.config import SolverConfig
 from bundlebody.solve.blocks import ArrowSystem, damped, damping_diagonal, solve_arrow
 from bundlebody.solve.problem import BodyParams, EnergyBreakdown, Problem, energy
@@ -252,7 +252,6 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
     perspective = problem.focal is not None
     # Weak perspective: every keypoint term lives on the rows of X (3K), 2D rows being s X_xy + t (see
     # _Accumulator.keypoint_terms). Perspective: the 2D terms get their own image rows (image_terms).
-    x = project(X, params.camera, problem.focal, problem.principal)
     r3 = 3 * K
     P = jac.d_pose.reshape(T, r3, 3 * B)
     Q = jac.d_shape.reshape(T, r3, S)
