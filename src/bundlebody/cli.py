@@ -172,7 +172,7 @@ def fit(
     focal: Optional[str] = typer.Option(None, "--focal", help="Camera: auto (perspective, focal length = the image's longest side; default for videos) | none (weak perspective, as the paper; default for keypoint files) | a focal length in px."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
     lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt to initialise with (default: the shipped one; see `bundlebody init train`)."),
-    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="Video input, blazepose: the person detector on every N-th frame, people followed by their landmarks in between (default 1: every frame; 5 detects 1.2-2.1x faster, see docs/RESULTS.md)."),
+    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="Video input, blazepose: the person detector on every N-th frame, people followed by their landmarks in between (default 1: every frame; 5 detects 1.4-2.6x faster, see docs/RESULTS.md)."),
     no_overlay: bool = typer.Option(False, "--no-overlay", help="Video input: skip drawing overlay.mp4 and contact_sheet.png (rendering is a large part of a run)."),
     overlay_style: str = typer.Option("mesh", "--overlay-style", help="Video input: what overlay.mp4 and contact_sheet.png draw: mesh (each person's fitted body, shaded; frames without a detection hatched), skeleton (the fitted 2D keypoints) or both."),
 ) -> None:
@@ -205,9 +205,11 @@ def fit(
 
 
 def _check_detect_every(detect_every: int | None) -> None:
-    """``--detect-every N``: checked before anything is loaded (BlazePose checks it again for API callers)."""
-    if detect_every is not None and not 1 <= detect_every <= 10_000:
-        raise BundleBodyError(f"must be a whole number from 1 to 10,000, got {detect_every}", where="--detect-every")
+    """``--detect-every N``: checked before anything is loaded."""
+    if detect_every is not None:
+        from bundlebody.video.blazepose import check_detect_every
+
+        check_detect_every(detect_every, where="--detect-every")
 
 
 def _check_overlay_style(style: str) -> None:
@@ -683,7 +685,7 @@ def detect(
     stop: Optional[int] = typer.Option(None, "--stop", help="Stop before this frame (default: the end)."),
     tiles: str = typer.Option("default", "--tiles", help="Detector tiles for small people: default (0.6) | small (0.6,0.35) | none | comma-separated fractions of the short side."),
     propagate: bool = typer.Option(False, "--propagate", help="Also re-run the landmark model where people were in the previous frame."),
-    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="blazepose: run the person detector on every N-th frame, following people by their landmarks in between (default 1: every frame; 5 detects 1.2-2.1x faster, see docs/RESULTS.md)."),
+    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="blazepose: run the person detector on every N-th frame, following people by their landmarks in between (default 1: every frame; 5 detects 1.4-2.6x faster, see docs/RESULTS.md)."),
     min_score: Optional[float] = typer.Option(None, "--min-score", help="Detector score threshold (default: 0.5 blazepose, 0.25 yolo)."),
     imgsz: Optional[int] = typer.Option(None, "--imgsz", help="yolo only: network input size, px (default 640; 1280 finds small people, ~4x slower)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),

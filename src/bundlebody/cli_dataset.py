@@ -54,8 +54,9 @@ def build(
         if backend not in ("blazepose", "yolo"):
             raise BundleBodyError(f"unknown backend {backend!r} (blazepose | yolo)", where="--backend")
         if detect_every is not None:
-            if not 1 <= detect_every <= 10_000:
-                raise BundleBodyError(f"must be a whole number from 1 to 10,000, got {detect_every}", where="--detect-every")
+            from bundlebody.video.blazepose import check_detect_every
+
+            check_detect_every(detect_every, where="--detect-every")
             if backend != "blazepose":
                 raise BundleBodyError("--detect-every sets BlazePose's detector; it needs --backend blazepose", where="--detect-every")
         for path, option in ((lifter, "--lifter"), (prior, "--prior")):
@@ -134,7 +135,7 @@ def show(
 
     try:
         page = show_clip(dataset, video_id, out)
-        overlay = show_overlay(dataset, video_id, page.with_suffix(".mp4"), body=AnnyBody())  # the default model: its fits get meshes
+        overlay = show_overlay(dataset, video_id, page.with_suffix(".mp4"), body=AnnyBody)  # the default model, loaded if it draws
     except BundleBodyError as error:
         _fail(error)
     typer.echo(f"wrote {page}" + (f"; overlay {overlay}" if overlay else " (no overlay: a keypoint input, or the video is not readable)"))

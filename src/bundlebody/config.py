@@ -283,4 +283,14 @@ def settings_dict(weights: EnergyWeights, solver: SolverConfig) -> dict[str, Any
     return {"energy": dataclasses.asdict(weights), "solver": dataclasses.asdict(solver)}
 
 
-__all__ = ["EnergyWeights", "SolverConfig", "PRESETS", "preset", "load_settings", "settings_dict"]
+def weights_from_settings(energy: dict[str, Any]) -> EnergyWeights:
+    """The inverse of :func:`settings_dict`'s ``energy`` part: weights from a stored dict, keeping the fields this
+    version knows (a newer file's extra fields are ignored). Raises BundleBodyError on an invalid value."""
+    known = {f.name for f in dataclasses.fields(EnergyWeights)}
+    try:
+        return EnergyWeights(**{k: v for k, v in energy.items() if k in known})
+    except TypeError as error:
+        raise BundleBodyError(str(error), where="energy settings") from None
+
+
+__all__ = ["EnergyWeights", "SolverConfig", "PRESETS", "preset", "load_settings", "settings_dict", "weights_from_settings"]

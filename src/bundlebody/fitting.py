@@ -67,10 +67,10 @@ class Fit:
         return float(sum(v.sum() for v in self.energy_terms.values()))
 
 
-
 def trajectory_length(keypoints_3d: torch.Tensor) -> torch.Tensor:
     """Denominator of E_norm (eq. 9): ``sum_t sum_i ||X_t,i - X_t-1,i||`` (m), keypoints ``(T, K, 3)``."""
     return (keypoints_3d[1:] - keypoints_3d[:-1]).norm(dim=-1).sum()
+
 
 def rest_initialisation(body: BodyModel, keypoints: torch.Tensor) -> BodyParams:
     """The documented neutral start: default shape, reference pose (upright, facing the camera, arms in

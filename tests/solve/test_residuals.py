@@ -33,23 +33,23 @@ def _reprojection_case():
 def test_reprojection_energy_huber_with_confidences() -> None:
     # delta 2: frame 0: 0.5 * rho(-1) + 1 * rho(10) = 0.5 * 0.5 + 2 * (10 - 1) = 18.25
     #          frame 1: 1 * (rho(0) + rho(-3)) + 0 * rho(0.5) = 2 * (3 - 1) = 4
-    e = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0)),), 0.1).per_frame(2)
+    e = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0)),), 0.1, 2).per_frame
     torch.testing.assert_close(e, t([1.825, 0.4]))
 
 
 def test_reprojection_energy_hinge() -> None:
     # dead 5, delta 2: only the 10 px residual counts: a = 5 -> 2 (5 - 1) = 8
-    e = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0, dead=5.0)),), 0.1).per_frame(2)
+    e = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0, dead=5.0)),), 0.1, 2).per_frame
     torch.testing.assert_close(e, t([0.8, 0.0]))
 
 
 def test_truncation_caps_each_frames_unweighted_sum_then_weights_it() -> None:
     """The robust variant's tau: frame 0's unweighted 18.25 is cut to 10, frame 1's 4 stays; then times 0.1;
     the truncated frame is constant (no gradient)."""
-    term = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0)),), 0.1, truncation=10.0)
-    torch.testing.assert_close(term.inner(2), t([18.25, 4.0]))
-    torch.testing.assert_close(term.per_frame(2), t([1.0, 0.4]))
-    torch.testing.assert_close(term.active(2), t([0.0, 1.0]))
+    term = Term("E_R", (reprojection_block(*_reprojection_case(), rho=Robust(2.0)),), 0.1, 2, truncation=10.0)
+    torch.testing.assert_close(term.inner, t([18.25, 4.0]))
+    torch.testing.assert_close(term.per_frame, t([1.0, 0.4]))
+    torch.testing.assert_close(term.active, t([0.0, 1.0]))
 
 
 @pytest.mark.parametrize("rho", [Robust(0.5), Robust(2.0, dead=1.0)])
@@ -71,7 +71,7 @@ def test_a_blocks_derivative_is_the_gradient_of_its_penalties_and_capped_rows_ha
 def _pairs(points: torch.Tensor, space: str, weight: float, rho: Robust) -> torch.Tensor:
     T = points.shape[0]
     block = Block(space, (points[1:] - points[:-1]).reshape(T - 1, points[0].numel()), t(1.0), rho)
-    return Term("E_T", (block,), weight).per_frame(T)
+    return Term("E_T", (block,), weight, T).per_frame
 
 
 def test_temporal_keypoint_energy_3d() -> None:
@@ -113,7 +113,7 @@ def test_temporal_camera_energy(penalise_scale: bool, cap: float | None, expecte
     rho = Robust(0.1)
     limit = None if cap is None else torch.stack([t(float("inf")), rho.value(t(cap)), rho.value(t(cap))])
     block = Block("camera_pair", _CAMERAS[1:] - _CAMERAS[:-1], t([1.0 if penalise_scale else 0.0, 1.0, 1.0]), rho, limit)
-    e = Term("E_Tcam", (block,), 2.0).per_frame(4)
+    e = Term("E_Tcam", (block,), 2.0, 4).per_frame
     torch.testing.assert_close(e, 2.0 * t(expected))
     # a capped row is constant: no gradient, no curvature
     d, c = block.derivatives("irls")
@@ -128,7 +128,7 @@ def test_initialisation_energy_counts_shape_every_frame() -> None:
     # 3D (delta 0.05): frame 0: 0.5e-4; frame 1: 0.05 (0.1 - 0.025) = 0.00375
     # shape (delta 1): 0.125 + (3 - 0.5) = 2.625, times lambda_beta 0.2 = 0.525, in every frame
     blocks = (Block("points", (X - X_init).reshape(2, -1), t(1.0), Robust(0.05)), Block("shape", (shape - shape_init)[None], t(0.2), Robust(1.0)))
-    e = Term("E_I", blocks, 10.0).per_frame(2)
+    e = Term("E_I", blocks, 10.0, 2).per_frame
     torch.testing.assert_close(e, t([10 * (0.5e-4 + 0.525), 10 * (0.00375 + 0.525)]))
 
 
@@ -139,7 +139,7 @@ def test_joint_angle_energy_vs_scipy_mixture() -> None:
     L = np.linalg.cholesky(np.linalg.inv(covs))
     prior = GaussianMixture(torch.from_numpy(np.log(w)), torch.from_numpy(means), torch.from_numpy(L))
     theta = np.array([[0.0, 0.0, 0.0], [0.5, -0.5, 0.1], [3.0, 3.0, -3.0]])
-    e = PriorTerm("E_J", torch.from_numpy(theta), prior, 1e-4).per_frame(3)
+    e = PriorTerm("E_J", torch.from_numpy(theta), prior, 1e-4).per_frame
     logs = np.stack([np.log(w[k]) + multivariate_normal(means[k], covs[k]).logpdf(theta) for k in range(2)], -1)
     # and by hand from the densities' formula
     direct = []
@@ -168,7 +168,7 @@ def test_joint_angle_energy_is_never_negative() -> None:
                             torch.linalg.cholesky(precision))  # fmt: skip
     samples = torch.cat([prior.means, torch.randn(2000, D, dtype=torch.float64), prior.means + 1e-3 * torch.randn(3, D, dtype=torch.float64)])
     assert (prior.negative_log_likelihood(prior.means) < 0).any()
-    e = PriorTerm("E_J", samples, prior, 1.0).per_frame(len(samples))
+    e = PriorTerm("E_J", samples, prior, 1.0).per_frame
     assert (e >= 0).all() and e.min() < 5.0
 
 

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from bundlebody.dataset import store
 from bundlebody.errors import BundleBodyError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from bundlebody.body.model import BodyModel
 
 
 def _clips(dataset: Path):
@@ -93,10 +97,11 @@ def show_clip(dataset: Path, video_id: str, out: Path | None = None) -> Path:
     return write_report(fits, page, title=f"{video_id} ({rows[0]['source']})").path
 
 
-def show_overlay(dataset: Path, video_id: str, out: Path | None = None, body=None) -> Path | None:
+def show_overlay(dataset: Path, video_id: str, out: Path | None = None, body: Callable[[], BodyModel] | None = None) -> Path | None:
     """The clip's overlay video: the one stored with ``--overlay``, else rendered now from the stored fits when
-    the source video is readable (``DATASET/show/<video_id>.mp4``; the fitted meshes when ``body`` is the body
-    model they were fitted with, else their skeletons); None for keypoint inputs or an unreadable video."""
+    the source video is readable (``DATASET/show/<video_id>.mp4``; the fitted meshes when ``body()``, called only
+    then, gives the body model they were fitted with, else their skeletons); None for keypoint inputs or an
+    unreadable video."""
     from bundlebody.io.fits import read_fits
 
     rows = [r for r in _clips(dataset) if r["video_id"] == video_id]
@@ -112,14 +117,15 @@ def show_overlay(dataset: Path, video_id: str, out: Path | None = None, body=Non
     from bundlebody.viz.mesh import TrackBody
     from bundlebody.viz.overlay import render_overlay
 
-    same_body = body is not None and all(str(f["body_model"]) == body.name for f in fits)
+    model = body() if body is not None else None
+    same_body = model is not None and all(str(f["body_model"]) == model.name for f in fits)
     bodies = [TrackBody.from_arrays(f) for f in fits] if same_body else None
     target = out or Path(dataset) / "show" / f"{video_id}.mp4"
     fps = rows[0]["fps"] if rows[0]["fps"] == rows[0]["fps"] else 30.0
     try:
         render_overlay(source, target, target.with_suffix(".png"), [f["keypoints2d"] for f in fits],
                        [np.asarray(f["observed"], bool) for f in fits], fps=fps, first_frames=[int(f["first_frame"]) for f in fits],
-                       frames=int(rows[0]["clip_stop"]), body=body if same_body else None, bodies=bodies)  # fmt: skip
+                       frames=int(rows[0]["clip_stop"]), body=model if same_body else None, bodies=bodies)  # fmt: skip
     except BundleBodyError:
         return None
     return target

@@ -284,7 +284,7 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
             acc.gz[:, 3 : 3 * B] += term.weight * grad
             acc.D[:, 3 : 3 * B, 3 : 3 * B] += term.weight * curv
             continue
-        active = term.weight * term.active(T)  # (T,)
+        active = term.weight * term.active  # (T,)
         for block in term.blocks:
             d, c = block.derivatives(curvature)
             if block.space == "shape":  # one row set, counted in every (untruncated) frame

@@ -248,8 +248,9 @@ class EnergyBreakdown:
 
 
 def build_terms(problem: Problem, params: BodyParams, keypoints_3d: torch.Tensor, keypoints_2d: torch.Tensor) -> Terms:
-    """Every switched-on term of eq. 1, each defined here and nowhere else (:mod:`bundlebody.solve.residuals`) at ``params`` (solver units), given its keypoints ``X (T, K, 3)`` m and
-    their projections ``x (T, K, 2)`` reference px."""
+    """Every switched-on term of eq. 1 at ``params`` (solver units), given its keypoints ``X (T, K, 3)`` m and
+    their projections ``x (T, K, 2)`` reference px: the one place each term is defined (as the residual blocks
+    of :mod:`bundlebody.solve.residuals`), read by the energy and by the solver."""
     w = problem.weights
     rho = problem.robust_functions()
     X, x = keypoints_3d, keypoints_2d
@@ -268,7 +269,7 @@ def build_terms(problem: Problem, params: BodyParams, keypoints_3d: torch.Tensor
             detected = torch.where(has[:, None, None], picked[..., :2], detected)
             confidence = torch.where(has[:, None], picked[..., 2], confidence)
         # The frame's *unweighted* error is truncated at tau_R (pixels), then weighted.
-        out.append(Term("E_R", (reprojection_block(x, detected, confidence, rho["2d"]),), w.lambda_R, w.tau_R))
+        out.append(Term("E_R", (reprojection_block(x, detected, confidence, rho["2d"]),), w.lambda_R, T, w.tau_R))
     init_3d = problem.keypoints_3d_init
     if w.use_prior:
         if problem.candidates_3d_init is not None:  # inner min of E_I over the initial estimates (eq. 11)
@@ -277,13 +278,13 @@ def build_terms(problem: Problem, params: BodyParams, keypoints_3d: torch.Tensor
         one = X.new_ones(())
         points = Block("points", (X - init_3d).reshape(T, -1), one, rho["3d"])
         shape = Block("shape", (params.shape - problem.init.shape)[None], one * w.lambda_beta, rho["shape"])
-        out.append(Term("E_I", (points, shape), w.lambda_I, w.tau_I))  # eq. 8, truncated at tau_I as a whole
+        out.append(Term("E_I", (points, shape), w.lambda_I, T, w.tau_I))  # eq. 8, truncated at tau_I as a whole
         if problem.prior is not None:
             out.append(PriorTerm("E_J", params.pose[:, 1:].reshape(T, -1), problem.prior, w.lambda_J))
     if w.use_temporal and T > 1:
         one = X.new_ones(())
-        out.append(Term("E_T3d", (Block("points_pair", (X[1:] - X[:-1]).reshape(T - 1, -1), one, rho["3d"]),), w.lambda_1))
-        out.append(Term("E_T2d", (Block("image_pair", (x[1:] - x[:-1]).reshape(T - 1, -1), one, rho["2d_temporal"]),), w.lambda_2))
+        out.append(Term("E_T3d", (Block("points_pair", (X[1:] - X[:-1]).reshape(T - 1, -1), one, rho["3d"]),), w.lambda_1, T))
+        out.append(Term("E_T2d", (Block("image_pair", (x[1:] - x[:-1]).reshape(T - 1, -1), one, rho["2d_temporal"]),), w.lambda_2, T))
         unit = problem.camera_unit
         cap = None
         if w.camera_translation_cap is not None:  # each translation component's penalty capped (paper §4)
@@ -293,7 +294,7 @@ def build_terms(problem: Problem, params: BodyParams, keypoints_3d: torch.Tensor
         scale_weight = 1.0 if w.penalise_camera_scale else 0.0
         weight = torch.tensor([scale_weight, 1.0, 1.0], dtype=X.dtype)
         rows = (params.camera[1:] - params.camera[:-1]) / unit
-        out.append(Term("E_Tcam", (Block("camera_pair", rows, weight, rho["camera"], cap),), w.lambda_3))
+        out.append(Term("E_Tcam", (Block("camera_pair", rows, weight, rho["camera"], cap),), w.lambda_3, T))
     return Terms(tuple(out), detected, confidence, init_3d)
 
 
@@ -311,11 +312,11 @@ def energy(problem: Problem, params: BodyParams, rig: KeypointRig, keypoints_3d:
     zero = torch.zeros(T, dtype=X.dtype)
     out: dict[str, torch.Tensor] = {name: zero for name in TERM_NAMES}
     for term in built.terms:
-        out[term.name] = term.per_frame(T)
+        out[term.name] = term.per_frame
     e_r, e_i = (built.get(name) for name in ("E_R", "E_I"))
     return EnergyBreakdown(
         terms=out, keypoints_3d=X, keypoints_2d=x,
-        reprojection_untruncated=zero if e_r is None else e_r.inner(T),
-        initialisation_untruncated=zero if e_i is None else e_i.inner(T),
+        reprojection_untruncated=zero if e_r is None else e_r.inner,
+        initialisation_untruncated=zero if e_i is None else e_i.inner,
         detected_2d=built.detected_2d, confidences=built.confidences, init_3d=built.init_3d, residuals=built,
     )  # fmt: skip

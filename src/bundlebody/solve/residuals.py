@@ -27,6 +27,8 @@ A pair row ``(t-1, t)`` belongs to frame t (frame 0 has none).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+
 import torch
 
 from bundlebody.energy.gmm import GaussianMixture
@@ -87,28 +89,34 @@ class Block:
 
 @dataclass(frozen=True)
 class Term:
-    """One term of eq. 1: its blocks, weight and per-frame truncation."""
+    """One term of eq. 1 over ``frames`` frames: its blocks (at least one), weight and per-frame truncation.
+
+    Its sums are computed once, when first asked for (the energy, the inlier test and the solver all read them).
+    """
 
     name: str
     blocks: tuple[Block, ...]
     weight: float
+    frames: int
     truncation: float | None = None
 
-    def inner(self, frames: int) -> torch.Tensor:
+    @cached_property
+    def inner(self) -> torch.Tensor:
         """``(T,)`` the unweighted, untruncated sum of the blocks in each frame."""
-        total = torch.zeros(frames, dtype=self.blocks[0].rows.dtype) if self.blocks else torch.zeros(frames)
-        for block in self.blocks:
-            total = total + block.per_frame(frames)
+        total = self.blocks[0].per_frame(self.frames)
+        for block in self.blocks[1:]:
+            total = total + block.per_frame(self.frames)
         return total
 
-    def per_frame(self, frames: int) -> torch.Tensor:
+    @cached_property
+    def per_frame(self) -> torch.Tensor:
         """``(T,)`` the term's energy in each frame."""
-        inner = self.inner(frames)
-        return self.weight * (inner if self.truncation is None else inner.clamp_max(self.truncation))
+        return self.weight * (self.inner if self.truncation is None else self.inner.clamp_max(self.truncation))
 
-    def active(self, frames: int) -> torch.Tensor:
+    @cached_property
+    def active(self) -> torch.Tensor:
         """``(T,)`` 1 in frames below the truncation (the others are constant: no gradient), else 0."""
-        inner = self.inner(frames).detach()
+        inner = self.inner.detach()
         if self.truncation is None:
             return torch.ones_like(inner)
         return (inner < self.truncation).to(inner.dtype)
@@ -127,8 +135,9 @@ class PriorTerm:
     prior: GaussianMixture
     weight: float
 
-    def per_frame(self, frames: int) -> torch.Tensor:
-        """``lambda_J (NLL(theta_t) - floor)`` per frame: the paper's E_J up to a constant (same minimiser), but
+    @cached_property
+    def per_frame(self) -> torch.Tensor:
+        """``(T,)`` ``lambda_J (NLL(theta_t) - floor)`` per frame: the paper's E_J up to a constant (same minimiser), but
         never negative, so E_norm = E / L (eq. 9) cannot run to minus infinity as the motion L -> 0."""
         return self.weight * (self.prior.negative_log_likelihood(self.pose) - self.prior.nll_floor)
 

@@ -100,8 +100,16 @@ _NMS_IOU = 0.3
 _ROI_SCALE = 1.25
 DEFAULT_DETECT_EVERY = 1
 """The person detector on every frame by default. Tracking mode (``detect_every=5``: people followed by their
-landmarks between keyframes) finds as many people or more and detects 1.2-2.1x faster, but its accuracy on the
+landmarks between keyframes) finds as many people or more and detects 1.4-2.6x faster, but its accuracy on the
 Pose2Sim check is not yet shown to be as good (docs/RESULTS.md, "BlazePose tracking mode"), so it is opt-in."""
+def check_detect_every(value, where: str = "detect_every") -> int:
+    """``detect_every`` as an int, or a BundleBodyError naming ``where`` unless it is a whole number from 1 to
+    10,000 (the one check for the API, ``fit VIDEO``, ``detect`` and ``dataset build``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value or not 1 <= value <= 10_000:
+        raise BundleBodyError(f"must be a whole number from 1 to 10,000, got {value!r}", where=where)
+    return int(value)
+
+
 DEFAULT_WORKERS = 2
 """Model instances run side by side (each on its own thread; LiteRT releases the GIL while a model runs): the
 tiles' detector passes and the people's landmark passes of a frame are shared between them. Two use both
@@ -539,8 +547,7 @@ class BlazePoseDetector:
             raise BundleBodyError(f"tile fractions must be in (0, 1), got {list(tiles)}", where="BlazePose")
         if not 0.0 <= tile_overlap < 1.0:
             raise BundleBodyError(f"tile_overlap must be in [0, 1), got {tile_overlap}", where="BlazePose")
-        if isinstance(detect_every, bool) or int(detect_every) != detect_every or not 1 <= detect_every <= 10_000:
-            raise BundleBodyError(f"detect_every must be a whole number from 1 to 10,000, got {detect_every!r}", where="BlazePose")
+        detect_every = check_detect_every(detect_every, where="BlazePose detect_every")
         if isinstance(workers, bool) or int(workers) != workers or not 1 <= workers <= 64:
             raise BundleBodyError(f"workers must be a whole number from 1 to 64, got {workers!r}", where="BlazePose")
         if model_files is None:

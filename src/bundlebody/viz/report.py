@@ -281,14 +281,11 @@ def _table(rows: list[tuple[str, object]]) -> str:
 
 def _weights(energy_settings: dict, path: Path):
     """The fit's energy weights from its stored settings (the fields this bundlebody knows), or a one-line error."""
-    from dataclasses import fields
+    from bundlebody.config import weights_from_settings
 
-    from bundlebody.config import EnergyWeights
-
-    known = {f.name for f in fields(EnergyWeights)}
     try:
-        return EnergyWeights(**{k: v for k, v in energy_settings.items() if k in known})
-    except (BundleBodyError, TypeError) as error:
+        return weights_from_settings(energy_settings)
+    except BundleBodyError as error:
         raise BundleBodyError(f"its energy settings are not valid ({error})", where=str(path)) from None
 
 
