@@ -902,6 +902,10 @@ def format_table(rows: dict, title: str) -> str:
         lines.append(
             f"{name:<14}{r['mpjpe_mm']:9.1f}{r['pa_mpjpe_mm']:10.1f}{r['accel_mm']:8.1f}{r['ordinal_depth_acc']:10.3f}{r['ms_per_frame']:10.1f}{delta:>18}"
         )
+    first = next(iter(rows.values()), {})
+    if "floor_mpjpe_mm" in first:
+        lines.append(f"{'(floor)':<14}{first['floor_mpjpe_mm']:9.1f}{first['floor_pa_mpjpe_mm']:10.1f}"
+                     "   the retargeted truth scored the same way (joint conventions)")  # fmt: skip
     return "\n".join(lines)
 
 

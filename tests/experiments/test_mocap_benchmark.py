@@ -98,3 +98,23 @@ def test_bad_camera_file(tmp_path):
     bad.write_text('[{"name": "c01"}]')
     with pytest.raises(BundleBodyError, match="setting.json"):
         read_aist_setting(bad)
+
+
+def test_scored_through_the_sources_convention(anny32, shared_data):
+    """The retargeted truth of a held-out CMU walk, scored as fits are, sits within 10 mm of the raw joints with the
+    source's learned convention (its own bone heads: ~40 mm); a source without one keeps the bone heads."""
+    from bundlebody.body.model import LIMB12_STD17
+    from bundlebody.experiments.mocap_benchmark import evaluation_rig
+
+    clip = make_benchmark_clip(anny32, shared_data / "mocap" / "npz/cmu_convseq2seq/test_walking_10.npz", "gt", fps=10, seed=0)
+    assert clip.source == "cmu_convseq2seq"
+    limbs = list(LIMB12_STD17)
+    centred = lambda X: X - X[:, [1, 5]].mean(1, keepdims=True)  # noqa: E731
+    floor = 1000 * np.linalg.norm(centred(clip.retargeted_std17) - centred(clip.raw_std17), axis=-1)[clip.valid][:, limbs].mean()
+    assert floor < 10
+    import torch
+
+    shape = torch.zeros(anny32.shape_dim, dtype=torch.float64)
+    own = anny32.keypoint_rig(shape, "std17", shape_derivatives=False).to(torch.float64)
+    assert not torch.equal(evaluation_rig(anny32, shape, "cmu_convseq2seq").offsets, own.offsets)
+    assert torch.equal(evaluation_rig(anny32, shape, "aistpp").offsets, own.offsets)

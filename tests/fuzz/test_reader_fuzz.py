@@ -2,7 +2,8 @@
 that takes more than 20 s) fails.
 
 Readers: COCO results JSON, OpenPose folders, bundlebody keypoint npz and JSON, TOML settings, pose prior
-npz (``prior.files.load_gaussian_mixture``), fits npz (``io.fits.read_fits``). Inputs are mutations of real, valid files
+npz (``prior.files.load_gaussian_mixture``), fits npz (``io.fits.read_fits``), conventions npz
+(``motion.conventions.load_conventions``). Inputs are mutations of real, valid files
 (``fuzz_inputs``). The default suite runs a bounded Hypothesis search per reader (a few seconds each); the
 ``slow`` tests run a seeded mutator for ``BUNDLEBODY_FUZZ_SECONDS`` (default 60) per reader and print how
 many inputs they tried::
@@ -20,6 +21,7 @@ import shutil
 import signal
 import time
 from contextlib import contextmanager
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +43,7 @@ from bundlebody.io.keypoints import (
     write_keypoints_npz,
 )
 from bundlebody.energy.gmm import GaussianMixture
+from bundlebody.motion.conventions import CONVENTION_FILES, load_conventions
 from bundlebody.prior.files import load_gaussian_mixture, save_gaussian_mixture
 
 SECONDS_PER_INPUT = 20
@@ -108,7 +111,8 @@ def seeds(tmp_path_factory):
     mix = GaussianMixture(torch.log(torch.tensor([0.3, 0.7], dtype=torch.float64)), torch.randn(G, D, generator=g, dtype=torch.float64),
                           L.expand(G, D, D).clone(), bones=("b0", "b1"), provenance="fuzz seed")  # fmt: skip
     save_gaussian_mixture(mix, folder / "p.npz")
-    return {"keypoints": _npz_arrays(folder / "k.npz"), "prior": _npz_arrays(folder / "p.npz")}
+    return {"keypoints": _npz_arrays(folder / "k.npz"), "prior": _npz_arrays(folder / "p.npz"),
+            "conventions": _npz_arrays(Path(str(resources.files("bundlebody").joinpath("data", CONVENTION_FILES[0]))))}
 
 
 @pytest.fixture(scope="module")
@@ -164,6 +168,7 @@ def _case(name: str, rng: random.Random, folder: Path, arrays: dict) -> tuple:
         "settings": (_settings, "s.toml", lambda: fz.toml_settings(rng)),
         "prior": (load_gaussian_mixture, "p.npz", lambda: fz.mutate_npz(rng, arrays["prior"])),
         "fits": (_fits, "fits.npz", lambda: fz.mutate_npz(rng, arrays["fits"])),
+        "conventions": (load_conventions, "c.npz", lambda: fz.mutate_npz(rng, arrays["conventions"])),
     }
     reader, filename, make = makers[name]
     path = folder / filename
@@ -171,7 +176,8 @@ def _case(name: str, rng: random.Random, folder: Path, arrays: dict) -> tuple:
     return reader, path
 
 
-READERS = ["coco", "coco_any", "openpose", "openpose_any", "keypoints_json", "keypoints_npz", "settings", "prior", "fits"]
+READERS = ["coco", "coco_any", "openpose", "openpose_any", "keypoints_json", "keypoints_npz", "settings", "prior", "fits",
+           "conventions"]  # fmt: skip
 
 
 def _arrays(name: str, request) -> dict:

@@ -39,6 +39,9 @@ STD17_NAMES: tuple[str, ...] = (
 )  # fmt: skip
 """The joint set of the shared mocap corpus (``std17`` in its npz files), in its order."""
 
+STD17_FLIP: tuple[int, ...] = (0, 5, 6, 7, 8, 1, 2, 3, 4, 9, 10, 14, 15, 16, 11, 12, 13)
+"""Index of each std17 joint's left/right mirror."""
+
 LIMB12_STD17: tuple[int, ...] = (11, 12, 13, 14, 15, 16, 1, 2, 3, 5, 6, 7)
 """std17 indices of the 12 limb joints used for errors: shoulders, elbows, wrists, hips, knees, ankles."""
 

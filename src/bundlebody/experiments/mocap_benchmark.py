@@ -6,8 +6,11 @@ pinhole camera (azimuth anywhere, elevation 0-30 deg, distance 3.5-7 m, focal 90
 px, optionally a slowly orbiting camera), observed by ``gt`` or ``detector`` (``eval.observations``).
 
 Ground truth is the **raw** motion: errors are on the 12 limb joints of the fitted body's std17 against
-the source's own std17 joints (aligned on the hips' midpoint; PA-MPJPE per frame with scale); and, so the retargeting
-residual stays visible, also on all COCO-17 keypoints against the retargeted body (``*_vs_retargeted``).
+the source's own std17 joints (aligned on the hips' midpoint; PA-MPJPE per frame with scale), the fitted body's
+std17 placed by the source's learned joint convention (``motion.conventions``, fitted on training sequences
+only; the model's bone heads for a source without one); ``floor_*``: the retargeted truth scored the same way,
+the part of every error that is the skeletons' difference. So the retargeting residual stays visible, also on
+all COCO-17 keypoints against the retargeted body (``*_vs_retargeted``).
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from bundlebody.body.model import LIMB12_STD17, BodyModel
+from bundlebody.body.conventions import apply_convention
+from bundlebody.body.model import LIMB12_STD17, BodyModel, KeypointRig
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.body.rotations import rotvec_to_rotmat, rotmat_to_rotvec
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
@@ -29,6 +33,7 @@ from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.eval import metrics
 from bundlebody.eval.observations import DetectorNoise, detector_observations, gt_observations
 from bundlebody.fitting import fit_keypoints
+from bundlebody.motion.conventions import convention_for, source_of
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import camera_targets, retarget
 from bundlebody.solve.problem import BodyParams
@@ -52,6 +57,8 @@ class BenchmarkClip:
         valid: ``(T,)`` frames usable as ground truth (not glitches).
         retarget_residual_mm: median retargeting residual on the limb joints, mm.
         image_size: (width, height) px.
+        retargeted_std17: ``(T, 17, 3)`` the retargeted body's std17 in the source's convention
+            (:func:`evaluation_rig`), camera frame, m; None: no floor is reported.
     """
 
     name: str
@@ -63,6 +70,20 @@ class BenchmarkClip:
     valid: np.ndarray
     retarget_residual_mm: float
     image_size: tuple[float, float] = IMAGE_SIZE
+    retargeted_std17: np.ndarray | None = None
+
+    @property
+    def source(self) -> str:
+        """The corpus source the sequence comes from (its folder's name)."""
+        return source_of(self.path)
+
+
+def evaluation_rig(body: BodyModel, shape: torch.Tensor, source: str) -> KeypointRig:
+    """The float64 std17 rig a fit of ``source`` is scored with: the source's joint convention when one is shipped
+    for this body model, else the model's own bone heads."""
+    rig = body.keypoint_rig(torch.as_tensor(shape, dtype=torch.float64), "std17", shape_derivatives=False).to(torch.float64)
+    convention = convention_for(body, source)
+    return rig if convention is None else apply_convention(rig, convention)
 
 
 def _view_rotations(T: int, rng: np.random.Generator, moving: bool) -> np.ndarray:
@@ -102,7 +123,7 @@ def make_benchmark_clip(
     principal = np.array(IMAGE_SIZE) / 2 + rng.uniform(-80, 80, size=2)
     # Re-view the world: X' = R (X - centre) + place, for the raw joints and the retargeted body alike.
     offset = place - np.einsum("tij,j->ti", R, centre)
-    raw_view, coco = view_retargeted(body, target, raw, R, offset)
+    raw_view, coco, std17 = view_retargeted(body, target, raw, R, offset, source_of(path))
     projected = focal * coco[..., :2] / coco[..., 2:] + principal
     if observation == "gt":
         obs = gt_observations(projected)
@@ -111,12 +132,16 @@ def make_benchmark_clip(
     return BenchmarkClip(
         name=Path(path).stem, path=str(path), fps=out_fps, observations=obs, raw_std17=raw_view,
         retargeted_coco=coco, valid=target.valid & ~glitch[:T], retarget_residual_mm=_residual(target, glitch),
+        retargeted_std17=std17,
     )  # fmt: skip
 
 
-def view_retargeted(body: BodyModel, target, raw: np.ndarray, R: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The raw joints ``(T, 17, 3)`` and the retargeted body's COCO-17 keypoints, both moved by ``X' = R X + offset``
-    (``R (T, 3, 3)``, ``offset (T, 3)``, from the retargeting's camera frame to the viewing camera's), metres."""
+def view_retargeted(
+    body: BodyModel, target, raw: np.ndarray, R: np.ndarray, offset: np.ndarray, source: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The raw joints ``(T, 17, 3)``, the retargeted body's COCO-17 keypoints and its std17 in ``source``'s
+    convention (:func:`evaluation_rig`), all moved by ``X' = R X + offset`` (``R (T, 3, 3)``, ``offset (T, 3)``,
+    from the retargeting's camera frame to the viewing camera's), metres."""
     raw_view = np.einsum("tij,tkj->tki", R, raw) + offset[:, None]
     pose = target.pose.copy()
     root = rotvec_to_rotmat(torch.from_numpy(pose[:, 0])).numpy()
@@ -124,7 +149,9 @@ def view_retargeted(body: BodyModel, target, raw: np.ndarray, R: np.ndarray, off
     translation = np.einsum("tij,tj->ti", R, target.translation) + offset
     rig = body.keypoint_rig(torch.as_tensor(target.shape, dtype=torch.float64), "coco17", shape_derivatives=False)
     coco = rig_keypoints(rig.to(torch.float64), torch.from_numpy(pose), torch.from_numpy(translation)).numpy()
-    return raw_view, coco
+    std17 = rig_keypoints(evaluation_rig(body, torch.as_tensor(target.shape), source), torch.from_numpy(pose),
+                          torch.from_numpy(translation)).numpy()  # fmt: skip
+    return raw_view, coco, std17
 
 
 def _residual(target, glitch: np.ndarray) -> float:
@@ -135,14 +162,15 @@ def _residual(target, glitch: np.ndarray) -> float:
 
 def _row_errors(body: BodyModel, params: BodyParams, clip: BenchmarkClip, coco_fit: np.ndarray) -> dict[str, np.ndarray]:
     """Per-frame errors of one row's fit (mm), limb joints vs the raw motion and COCO-17 vs the retargeted body."""
-    rig = body.keypoint_rig(params.shape.to(torch.float64), "std17", shape_derivatives=False).to(torch.float64)
+    rig = evaluation_rig(body, params.shape, clip.source)
     std17 = rig_keypoints(rig, params.pose.to(torch.float64)).numpy()
     limbs = list(LIMB12_STD17)
     # Aligned on the hips' midpoint: both skeletons define hips, while the mocap pelvis sits several cm
     # from the body model's root (a pelvis alignment would charge that definition gap to every joint).
-    gt = clip.raw_std17 - clip.raw_std17[:, STD17_HIPS].mean(1, keepdims=True)
-    pred = std17 - std17[:, STD17_HIPS].mean(1, keepdims=True)
+    centred = lambda X: X - X[:, STD17_HIPS].mean(1, keepdims=True)  # noqa: E731
+    gt, pred = centred(clip.raw_std17), centred(std17)
     valid = np.repeat(clip.valid[:, None], len(limbs), 1)
+    truth = pred * np.nan if clip.retargeted_std17 is None else centred(clip.retargeted_std17)
     hips = [11, 12]
     coco_gt = clip.retargeted_coco - clip.retargeted_coco[:, hips].mean(1, keepdims=True)
     coco_pred = coco_fit - coco_fit[:, hips].mean(1, keepdims=True)
@@ -152,6 +180,8 @@ def _row_errors(body: BodyModel, params: BodyParams, clip: BenchmarkClip, coco_f
         "accel": 1000 * metrics.acceleration_error(pred[:, limbs], gt[:, limbs], valid, align="none"),
         "ordinal": (pred[:, limbs], gt[:, limbs], valid),
         "mpjpe_vs_retargeted": 1000 * metrics.mpjpe(coco_pred, coco_gt, np.repeat(clip.valid[:, None], 17, 1), align="none"),
+        "floor_mpjpe": 1000 * metrics.mpjpe(truth[:, limbs], gt[:, limbs], valid, align="none"),
+        "floor_pa_mpjpe": 1000 * metrics.pa_mpjpe(truth[:, limbs], gt[:, limbs], valid),
     }
 
 
@@ -169,6 +199,8 @@ def _summaries(per_frame: Sequence[dict], seconds: float, frames: int) -> dict[s
         "ms_per_frame": 1000 * seconds / max(frames, 1),
         "frames": int(sum(np.isfinite(p["mpjpe"]).sum() for p in per_frame)),
         "mpjpe_vs_retargeted_mm": float(np.nanmean(cat("mpjpe_vs_retargeted"))),
+        "floor_mpjpe_mm": float(np.nanmean(cat("floor_mpjpe"))),
+        "floor_pa_mpjpe_mm": float(np.nanmean(cat("floor_pa_mpjpe"))),
     }
 
 
@@ -255,5 +287,5 @@ def expand_paths(paths: Sequence[Path]) -> list[Path]:
     return out
 
 
-__all__ = ["ROWS", "BenchmarkClip", "make_benchmark_clip", "run_rows", "average_rows", "expand_paths", "observation_sequence",
+__all__ = ["ROWS", "BenchmarkClip", "evaluation_rig", "make_benchmark_clip", "run_rows", "average_rows", "expand_paths", "observation_sequence",
            "write_observations"]  # fmt: skip

@@ -18,6 +18,7 @@ from bundlebody.body.model import BodyModel
 from bundlebody.body.rotations import rotvec_to_rotmat
 from bundlebody.errors import BundleBodyError
 from bundlebody.experiments.mocap_benchmark import BenchmarkClip, _residual, view_retargeted
+from bundlebody.motion.conventions import source_of
 from bundlebody.eval.observations import gt_observations
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import camera_targets, retarget
@@ -81,7 +82,7 @@ def aist_view_clips(body: BodyModel, npz_path: Path, setting_path: Path, fps: fl
     for cam in cameras:
         R = np.repeat((cam.R @ M.T)[None], T, 0)
         offset = np.repeat((cam.t / world_scale)[None], T, 0)
-        raw_view, coco = view_retargeted(body, target, raw, R, offset)
+        raw_view, coco, std17 = view_retargeted(body, target, raw, R, offset, source_of(npz_path))
         real_cam = keypoints_world @ cam.R.T + cam.t / world_scale
         obs = gt_observations(project(cam, real_cam))
         inside = (obs[..., 0] >= 0) & (obs[..., 0] < cam.size[0]) & (obs[..., 1] >= 0) & (obs[..., 1] < cam.size[1])
@@ -91,5 +92,6 @@ def aist_view_clips(body: BodyModel, npz_path: Path, setting_path: Path, fps: fl
             name=f"{Path(npz_path).stem}:{cam.name}", path=str(npz_path), fps=out_fps, observations=obs,
             raw_std17=raw_view, retargeted_coco=coco, valid=target.valid & ~glitch[:T],
             retarget_residual_mm=_residual(target, glitch), image_size=(float(cam.size[0]), float(cam.size[1])),
+            retargeted_std17=std17,
         )))  # fmt: skip
     return clips
