@@ -29,8 +29,8 @@ def _mm(x) -> str:
 def table(results: list[dict]) -> str:
     """The printed table: one row per matched track and one per clip (pooled), mm."""
     lines = [
-        "clip    track  frames  ref px  views | PA-MPJPE init    BA  | MPJPE(pelvis) init    BA",
-        "-" * 86,
+        "clip    track  frames  ref px  views | PA-MPJPE init    BA  | MPJPE(pelvis) init    BA | proportions % init   BA",
+        "-" * 113,
     ]
     for r in results:
         ref = r["reference"]
@@ -40,7 +40,8 @@ def table(results: list[dict]) -> str:
         for name, s, px, views in rows:
             lines.append(
                 f"{r['clip']:<7} {name:>5} {s['frames']:>7}  {_mm(px)}  {views or 0:5.2f} |      {_mm(s['init']['pa_mpjpe_mm'])} {_mm(s['ba']['pa_mpjpe_mm'])} |"
-                f"          {_mm(s['init']['mpjpe_pelvis_mm'])} {_mm(s['ba']['mpjpe_pelvis_mm'])}"
+                f"          {_mm(s['init']['mpjpe_pelvis_mm'])} {_mm(s['ba']['mpjpe_pelvis_mm'])} |"
+                + (f"              {s['init']['proportion_error_pct']:4.1f} {s['ba']['proportion_error_pct']:4.1f}" if "proportion_error_pct" in s["init"] else "")
             )
         for t in r["tracks"]:
             if t["status"] != "matched":

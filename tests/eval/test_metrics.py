@@ -406,3 +406,26 @@ def test_paired_difference_drops_nan_frames_and_checks_its_input() -> None:
         paired_difference(a, b, block=0)
     with pytest.raises(ValueError, match="level"):
         paired_difference(a, b, level=1.0)
+
+
+def test_proportion_error_ignores_size_and_finds_a_longer_bone():
+    from bundlebody.eval.metrics import proportion_error
+
+    rng = np.random.default_rng(0)
+    gt = rng.normal(size=(20, 3, 3))
+    bones = (((0, 1),), ((1, 2),))
+    np.testing.assert_allclose(proportion_error(2.5 * gt + 1.0, gt, bones), 0.0, atol=1e-12)  # size and place do not count
+    # the same two bones, the second made exactly twice as long in every frame: shares 1/3, 2/3 vs 1/2, 1/2
+    pts = np.zeros((5, 3, 3))
+    pts[:, 1, 0] = 1.0
+    pts[:, 2, 0] = 2.0
+    longer = pts.copy()
+    longer[:, 2, 0] = 3.0
+    np.testing.assert_allclose(proportion_error(longer, pts, bones), [100 / 3, 100 / 3], rtol=1e-12)
+    # medians over frames: one wild frame does not move them; a missing frame is skipped
+    wild = longer.copy()
+    wild[0, 2, 0] = 50.0
+    wild[1] = np.nan
+    np.testing.assert_allclose(proportion_error(wild, pts, bones), [100 / 3, 100 / 3], rtol=1e-12)
+    with pytest.raises(ValueError, match="same shape"):
+        proportion_error(pts[:2], pts, bones)

@@ -19,8 +19,9 @@ naming the argument at fault.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,6 +39,7 @@ __all__ = [
     "ordinal_depth_counts",
     "pa_mpjpe",
     "paired_difference",
+    "proportion_error",
     "summarise",
     "summarise_errors",
 ]
@@ -395,6 +397,30 @@ def summarise(per_frame: ArrayLike) -> float:
         raise ValueError(f"per_frame: must have shape (T,), got {a.shape}")
     keep = ~np.isnan(a)
     return float(a[keep].mean()) if keep.any() else math.nan
+
+
+def proportion_error(pred: ArrayLike, gt: ArrayLike, bones: Sequence[Sequence[tuple[int, int]]]) -> NDArray[np.float64]:
+    """How far a body's proportions are from the truth's, independent of its size: each bone's median length
+    over the frames, divided by the sum of all bones' medians, as a percentage error against the same for ``gt``.
+
+    Args:
+        pred, gt: ``(T, J, 3)`` points (NaN where missing).
+        bones: per bone, the joint pairs it averages (e.g. a left and a right upper arm).
+
+    Returns:
+        ``(len(bones),)`` percent, ``100 |p_b - g_b| / g_b`` with ``p_b``, ``g_b`` the length shares.
+    """
+    p, g = _as_points(pred, "pred"), _as_points(gt, "gt")
+    if p.shape != g.shape:
+        raise ValueError(f"pred {p.shape} and gt {g.shape} must have the same shape")
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN bones give NaN, said by the result
+        def shares(x: NDArray[np.float64]) -> NDArray[np.float64]:
+            lengths = np.array([np.nanmedian(np.mean([np.linalg.norm(x[:, a] - x[:, b], axis=-1) for a, b in pairs], 0))
+                                for pairs in bones])  # fmt: skip
+            return lengths / lengths.sum()
+        ps, gs = shares(p), shares(g)
+        return 100 * np.abs(ps - gs) / gs
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from bundlebody.camera import resolve_focal
 from bundlebody.errors import BundleBodyError
-from bundlebody.eval.metrics import mpjpe, pa_mpjpe, paired_difference, summarise
+from bundlebody.eval.metrics import mpjpe, pa_mpjpe, paired_difference, proportion_error, summarise
 from bundlebody.eval.triangulation import (
     PinholeCamera,
     projection_matrices,
@@ -69,6 +69,11 @@ CLIPS = {"single": "Demo_SinglePerson", "multi": "Demo_MultiPerson"}
 """Clip name -> the Pose2Sim demo folder."""
 VIEWS = ("cam01", "cam02", "cam03", "cam04")
 BODY_JOINTS = tuple(range(5, 17))
+BONES: dict[str, tuple[tuple[int, int], ...]] = {
+    "upper arm": ((5, 7), (6, 8)), "forearm": ((7, 9), (8, 10)), "thigh": ((11, 13), (12, 14)),
+    "shin": ((13, 15), (14, 16)), "shoulders": ((5, 6),), "hips": ((11, 12),), "torso": ((5, 11), (6, 12)),
+}  # fmt: skip
+"""COCO-17 bones whose length shares :func:`bundlebody.eval.metrics.proportion_error` compares (left and right averaged)."""
 """COCO-17 indices of shoulders, elbows, wrists, hips, knees and ankles (the headline joint set)."""
 LEFT_HIP, RIGHT_HIP = 11, 12
 
@@ -336,7 +341,8 @@ def evaluate_track(fits: dict, reference_world: NDArray, camera: PinholeCamera, 
 
     Returns:
         ``frames`` evaluated, ``joints`` (valid joint-frames), and for ``init`` and ``ba``:
-        ``pa_mpjpe_mm``, ``mpjpe_pelvis_mm``.
+        ``pa_mpjpe_mm``, ``mpjpe_pelvis_mm`` and ``proportion_error_pct`` (the mean over :data:`BONES` of
+        :func:`bundlebody.eval.metrics.proportion_error`: the shape's proportions against the reference's).
     """
     ba = np.asarray(fits["keypoints3d"], np.float64)
     init = np.asarray(fits["keypoints3d_init"], np.float64)
@@ -351,6 +357,9 @@ def evaluate_track(fits: dict, reference_world: NDArray, camera: PinholeCamera, 
     out = {"frames": int(valid.any(1).sum()), "joints": int(valid.sum())}
     out["init"] = _scores(init[:T], gt, valid)
     out["ba"] = _scores(ba[:T], gt, valid)
+    for key, points in (("init", init), ("ba", ba)):  # the body's proportions (its shape), whatever its size
+        seen = np.where(frame_ok[:, None, None], points[:T], np.nan)
+        out[key]["proportion_error_pct"] = float(np.mean(proportion_error(seen, gt, tuple(BONES.values()))))
     return out
 
 
