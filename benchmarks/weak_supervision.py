@@ -155,7 +155,7 @@ def oracle_labels(work: Path, datasets: list[Path], seed: int):
     camera frame) in place of the fit's; real-clip datasets (no truth) are left out."""
     import pyarrow.parquet as pq
 
-    from bundlebody.init.pseudo_labels import read_pseudo_labels
+    from bundlebody.training.pseudo_labels import read_pseudo_labels
 
     truth = np.load(work / "truth.npz")
     pool = datasets[0]
@@ -191,8 +191,8 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
     fine-tuning schedule act, so what the pseudo-labels add is p100 - replay)."""
     from dataclasses import replace
 
-    from bundlebody.init.pseudo_labels import read_pseudo_labels
-    from bundlebody.init.train import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
+    from bundlebody.training.pseudo_labels import read_pseudo_labels
+    from bundlebody.training.lifter import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
 
     cfg = replace(TrainConfig(threads=1), **FINETUNE_CONFIG, seed=seed)
     if row == "oracle":
@@ -304,7 +304,7 @@ def label_quality(work: Path, dataset: Path, lifters: dict[str, str | None]) -> 
     from bundlebody.body.anny import AnnyBody
     from bundlebody.body.rig import rig_keypoints
     from bundlebody.init.lifter import lifter_initialisation
-    from bundlebody.init.pseudo_labels import pa_keypoint_loss
+    from bundlebody.training.pseudo_labels import pa_keypoint_loss
     from bundlebody.io.keypoints import read_keypoints
 
     torch.set_num_threads(1)

@@ -65,7 +65,7 @@ def main() -> None:
     from bundlebody.motion.conventions import convention_sample, save_conventions
     from bundlebody.motion.npz import read_npz
     from bundlebody.motion.retarget import camera_targets
-    from bundlebody.prior.fit import RETARGET_VERSION, HELD_OUT_SUBJECTS, SOURCE_SETTINGS, is_held_out, read_index, retarget_entry, select_sequences
+    from bundlebody.training.corpus import HELD_OUT_SUBJECTS, RETARGET_VERSION, SOURCE_SETTINGS, is_held_out, read_index, retarget_entry, select_sequences
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mocap", type=Path, default=ROOT.parent / "shared" / "data" / "mocap")
@@ -102,7 +102,7 @@ def main() -> None:
             "std17 joint conventions for Anny (bundlebody.body.conventions), one per mocap source: where each source's",
             "skeleton puts its std17 joints relative to Anny's bone heads, as two constant offsets per joint (its bone's",
             "frame and the parent's; left/right mirrored), fitted by least squares on the retargeted TRAINING sequences",
-            f"of the fixed split only (bundlebody.prior.fit.is_held_out; retargeting {RETARGET_VERSION}).",
+            f"of the fixed split only (bundlebody.training.prior.is_held_out; retargeting {RETARGET_VERSION}).",
             f"Licence of the data fitted on: {licence}. Rebuild: python scripts/fit_conventions.py",
             "",
             "Retargeted truth vs raw joints, 12 limb joints, hips aligned, mm (MPJPE / PA-MPJPE), without -> with:",

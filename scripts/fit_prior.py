@@ -22,7 +22,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     from bundlebody.body.anny import AnnyBody
-    from bundlebody.prior.fit import build_priors, plot_samples
+    from bundlebody.training.prior import build_priors, plot_samples
     from bundlebody.prior.files import load_gaussian_mixture
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

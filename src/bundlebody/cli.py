@@ -761,7 +761,7 @@ def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet
         )
 
 
-from bundlebody.cli_train import init_app, prior_app  # noqa: E402  (training sub-commands)
+from bundlebody.training.cli import init_app, prior_app  # noqa: E402  (training sub-commands)
 
 app.add_typer(prior_app, name="prior")
 app.add_typer(init_app, name="init")

@@ -123,7 +123,7 @@ def test_provenance_figures_are_read_back():
 @pytest.mark.parametrize("name", sorted(PRIOR_FILES))
 def test_shipped_priors_are_healthy(name):
     """Fails on the rt1 priors (see RT1_CMU): every component supported, within one turn, bounded, and
-    on the held-out split better than one Gaussian (the figures prior.fit measured and wrote down)."""
+    on the held-out split better than one Gaussian (the figures training.prior measured and wrote down)."""
     mix = load_pose_prior(name)
     health = prior_health(mix)
     assert health.training_frames is not None and health.training_frames > 5000

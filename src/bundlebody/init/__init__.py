@@ -5,7 +5,7 @@
   ``load_lifter().predict(keypoints (T, 17, 3) px) -> BodyParams`` (Anny pose, clip shape and
   weak-perspective camera in image px), or ``lifter_initialisation(body, keypoints)`` as a drop-in for
   ``fitting.rest_initialisation``.
-* ``bundlebody.init.train``: synthesising training data (retargeted free mocap of the prior's fixed
+* ``bundlebody.training.lifter``: synthesising training data (retargeted free mocap of the prior's fixed
   train split, virtual cameras, detector-like noise), the training loop and the held-out evaluation.
   Rebuild the weights with ``bundlebody init train``.
 """

@@ -1,7 +1,7 @@
 """The per-frame initialiser ("the lifter"): COCO-17 2D keypoints -> Anny pose, shape and weak-perspective camera.
 
 It replaces the paper's HMR initialisation (an image network) with a small network on keypoints only,
-trained on free mocap (``bundlebody.init.train``). Per frame:
+trained on free mocap (``bundlebody.training.lifter``). Per frame:
 
 * **Input** ``(17, 3)`` ``[x, y, conf]`` px, *box-normalised* (``box_normalise``): the box is the extent
   of the confident keypoints (``conf >= BOX_CONFIDENCE``, or every detected one when fewer than two are

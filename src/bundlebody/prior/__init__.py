@@ -1,5 +1,4 @@
-"""The joint-angle prior E_J: a Gaussian mixture over Anny's non-root optimised bones' rotation vectors.
-
-``gmm`` (the mixture: NLL, gradient, curvature, EM fitting, npz files), ``fit`` (building it from the
-shared mocap corpus retargeted onto Anny), ``files`` (the shipped priors: ``load_pose_prior("cmu")``).
+"""The joint-angle prior E_J at run time: the shipped mixtures and their files (``files``), their health check
+(``health``) and Anny's shape prior (``shape``). The mixture's maths is ``energy.gmm``; fitting it on the corpus
+is ``training.prior``.
 """

@@ -162,7 +162,7 @@ def training_frames_from_provenance(provenance: str) -> int | None:
 
 
 def held_out_figures_from_provenance(provenance: str) -> tuple[float, float] | None:
-    """The "Health: ... held-out NLL A (one Gaussian B)" figures written by ``prior.fit``, or None."""
+    """The "Health: ... held-out NLL A (one Gaussian B)" figures written by ``training.prior``, or None."""
     match = re.search(r"held-out NLL (-?[\d.]+|nan|inf) \(one Gaussian (-?[\d.]+|nan|inf)\)", provenance or "")
     return (float(match.group(1)), float(match.group(2))) if match else None
 

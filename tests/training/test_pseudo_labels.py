@@ -23,7 +23,7 @@ from bundlebody.body.rotations import rotvec_to_rotmat  # noqa: E402
 from bundlebody.errors import BundleBodyError  # noqa: E402
 from bundlebody.eval.metrics import pa_mpjpe  # noqa: E402
 from bundlebody.init.lifter import LifterNet, default_lifter_path  # noqa: E402
-from bundlebody.init.pseudo_labels import pa_keypoint_loss, read_pseudo_labels  # noqa: E402
+from bundlebody.training.pseudo_labels import pa_keypoint_loss, read_pseudo_labels  # noqa: E402
 from bundlebody.io.keypoints import write_keypoints_npz  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -131,7 +131,7 @@ def test_reads_selected_inlier_frames(dataset, tmp_path):
 def test_finetuning_lowers_the_pseudo_label_loss(anny64, dataset):
     from dataclasses import replace
 
-    from bundlebody.init import train
+    from bundlebody.training import lifter as train
 
     labels = read_pseudo_labels(dataset)
     cfg = replace(train.TrainConfig(), steps=40, batch=32, lr=2e-3, warmup=2, lr_final=2e-4)

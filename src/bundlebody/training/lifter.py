@@ -3,7 +3,7 @@
 Data (never stored: every batch is synthesised on the fly from a seeded generator, so the data order is
 deterministic):
 
-* **Poses and shapes**: the retargeted corpus of ``bundlebody.prior.fit`` (same sources, sampling, cache
+* **Poses and shapes**: the retargeted corpus of ``bundlebody.training.prior`` (same sources, sampling, cache
   and the same fixed split: only ``not is_held_out`` sequences are used for training), restricted to the
   licence-clean CMU sources + AIST++ (``CMU_SOURCES``; no HDM05, so the weights stay under the CMU terms
   + CC BY 4.0) and to valid, well-retargeted frames (``pose_vectors``' rule). Every frame is also used
@@ -44,7 +44,7 @@ PA-MPJPE (mm) of the 12 limb joints (``LIMB12_STD17``) of the model's std17 (``k
 by the same camera (root-centred on its own pelvis). The retargeted truth itself (the "oracle") and the
 rest pose are scored the same way for reference.
 
-Rebuild the shipped file with ``bundlebody init train`` (``bundlebody.cli_train``).
+Rebuild the shipped file with ``bundlebody init train`` (``bundlebody.training.cli``).
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ class TrainConfig:
 class Sequence_:
     """One retargeted corpus sequence, reduced to what training or evaluation needs."""
 
-    entry: object  # prior.fit.SequenceEntry
+    entry: object  # training.corpus.SequenceEntry
     pose: np.ndarray  # (F, B, 3) kept frames
     shape: np.ndarray  # (S,)
     frames: np.ndarray  # (F,) indices of the kept frames in the retargeted sequence
@@ -146,9 +146,9 @@ class Sequence_:
 
 
 def kept_frames(result, max_residual_mm: float | None = None) -> np.ndarray:
-    """Indices of the valid, well-retargeted frames (``prior.fit.pose_vectors``' rule)."""
+    """Indices of the valid, well-retargeted frames (``training.prior.pose_vectors``' rule)."""
     from bundlebody.motion.retarget import CORE15_STD17
-    from bundlebody.prior.fit import MAX_FRAME_RESIDUAL_MM
+    from bundlebody.training.corpus import MAX_FRAME_RESIDUAL_MM
 
     limit = MAX_FRAME_RESIDUAL_MM if max_residual_mm is None else max_residual_mm
     r = result.residual_mm[:, list(CORE15_STD17)]
@@ -168,9 +168,9 @@ def _read_motion(mocap_dir: Path, entry):
 
 
 def retarget_with(body, mocap_dir: Path, entry, fps: float, max_frames: int):
-    """``prior.fit.retarget_entry`` with other sampling settings (cached under the same scheme and key)."""
+    """``training.corpus.retarget_entry`` with other sampling settings (cached under the same scheme and key)."""
     from bundlebody.motion.retarget import Retargeted, retarget
-    from bundlebody.prior.fit import retargeted_cache_path
+    from bundlebody.training.corpus import retargeted_cache_path
 
     path = retargeted_cache_path(entry, fps, max_frames)
     if path.is_file():
@@ -194,11 +194,11 @@ def load_corpus(
     progress: Callable[[str], None] | None = None,
     settings: dict[str, tuple[float, int]] | None = None,
 ) -> list[Sequence_]:
-    """The retargeted sequences of ``sources`` on one side of the fixed split (``prior.fit.is_held_out``),
+    """The retargeted sequences of ``sources`` on one side of the fixed split (``training.corpus.is_held_out``),
     retargeting (and caching) any that are not cached yet; with ``raw``, also the raw std17 targets.
     ``settings`` overrides the prior's ``(fps, max frames)`` per source (the sequence choice is the prior's)."""
     from bundlebody.motion.retarget import camera_targets
-    from bundlebody.prior.fit import SOURCE_SETTINGS, is_held_out, read_index, retarget_entry, select_sequences
+    from bundlebody.training.corpus import SOURCE_SETTINGS, is_held_out, read_index, retarget_entry, select_sequences
 
     entries = [e for e in select_sequences(read_index(mocap_dir), sources) if is_held_out(e) == held_out]
     out = []
@@ -713,7 +713,7 @@ def provenance_text(
     total_seconds: float,
     command: str,
 ) -> str:
-    from bundlebody.prior.fit import HELD_OUT_SUBJECTS, HELD_OUT_TRIALS, RETARGET_VERSION, SOURCE_SETTINGS
+    from bundlebody.training.corpus import HELD_OUT_SUBJECTS, HELD_OUT_TRIALS, RETARGET_VERSION, SOURCE_SETTINGS
 
     L = [
         "bundlebody lifter: per-frame COCO-17 2D keypoints -> Anny pose, shape and weak-perspective camera",
@@ -726,7 +726,7 @@ def provenance_text(
         f"blocks (LayerNorm, Linear, GELU, Linear), output 16x6D rotations + 6 shape + 3 camera; {parameter_count(net):,}",
         "parameters, float32. Inference averages the prediction with that of the mirrored input.",
         "",
-        "Data: bundlebody.prior.fit's retargeted corpus (retarget version "
+        "Data: bundlebody.training.prior's retargeted corpus (retarget version "
         f"{RETARGET_VERSION}), sources {', '.join(TRAIN_SOURCES)};",
         "per-source training sampling (fps, max frames per sequence, every k-th sequence): "
         + "; ".join(
@@ -739,7 +739,7 @@ def provenance_text(
         f"Training: {len(train_seqs)} sequences, {sum(data.source_frames.values())} frames ("
         + ", ".join(f"{k} {v}" for k, v in sorted(data.source_frames.items())) + f"), x2 mirrored; {data.anchors.shapes.shape[0]}",
         f"shape anchors ({len(train_seqs)} sequence shapes + {cfg.random_shapes} random).",
-        "Split (fixed, bundlebody.prior.fit.is_held_out): held out = all cmu_convseq2seq test_* files; subjects "
+        "Split (fixed, bundlebody.training.prior.is_held_out): held out = all cmu_convseq2seq test_* files; subjects "
         + "; ".join(f"{s}: {', '.join(v)}" for s, v in HELD_OUT_SUBJECTS.items())
         + "; trials " + "; ".join(f"{s}: {', '.join(v)}" for s, v in HELD_OUT_TRIALS.items()) + ".",
         f"Held-out sequences evaluated: {len(held)} CMU ({sum(len(s.pose) for s in held)} frames) + {len(extra)} HDM05 "
@@ -839,7 +839,7 @@ def train_lifter(
 
 # ------------------------------------------------------------------------- pseudo-labels (issue 13)
 # Weak supervision (the paper's section 5 and Tables 2 / 4): fine-tune a trained lifter on the data
-# engine's bundle-adjusted frames (``bundlebody.init.pseudo_labels``), with the mocap corpus replayed
+# engine's bundle-adjusted frames (``bundlebody.training.pseudo_labels``), with the mocap corpus replayed
 # under its own losses. On the pseudo-labels: the real detection is the input, the fit's COCO-17 3D
 # keypoints the target through a Procrustes-aligned loss only (``loss="pa"``: no absolute 3D, no joint
 # angles, no shape or camera targets), plus the 2D reprojection of the predicted keypoints onto the
@@ -899,7 +899,7 @@ def prepare_pseudo_data(body, labels, data: TrainData) -> tuple[PseudoData, Trai
 def pseudo_losses(net: LifterNet, pseudo: PseudoData, idx: torch.Tensor, anchors: Anchors, pcfg: PseudoConfig, g: torch.Generator) -> dict[str, torch.Tensor]:
     """The pseudo-label terms of one batch ``idx``: ``pa`` (m), ``2d`` (box), ``full`` (m, root-centred L1)."""
     from bundlebody.init.lifter import flip_features
-    from bundlebody.init.pseudo_labels import pa_keypoint_loss
+    from bundlebody.training.pseudo_labels import pa_keypoint_loss
 
     features, target = pseudo.features[idx], pseudo.target[idx]
     mirror = torch.rand(idx.shape[0], generator=g) < pcfg.mirror
@@ -996,7 +996,7 @@ def finetune_provenance(base: Path, base_text: str, cfg: TrainConfig, pcfg: Pseu
         *[f"  {line}" for line in labels.describe().splitlines()],
         "Input: the detections (keypoints_2d); target: the bundle-adjusted keypoints_3d; each track's fitted shape is a rig",
         f"anchor; mirrored with probability {pcfg.mirror:g}.",
-        "Mocap replay: bundlebody.prior.fit's corpus (the prior's sampling), the base training's synthesis and losses.",
+        "Mocap replay: bundlebody.training.prior's corpus (the prior's sampling), the base training's synthesis and losses.",
         "",
         "Pseudo config: " + ", ".join(f"{k}={v}" for k, v in asdict(pcfg).items()),
         "Config: " + ", ".join(f"{k}={v}" for k, v in asdict(cfg).items()),

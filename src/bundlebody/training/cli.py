@@ -4,9 +4,9 @@ Two typer sub-apps, wired into the main CLI as ``app.add_typer(prior_app, name="
 ``app.add_typer(init_app, name="init")``:
 
 * ``prior_app`` / ``fit``: the pose priors ``pose_prior_cmu*.npz`` (+ ``.txt``) and
-  ``docs/prior_samples.png`` (``bundlebody.prior.fit.build_priors``; the same outputs as
+  ``docs/prior_samples.png`` (``bundlebody.training.prior.build_priors``; the same outputs as
   ``scripts/fit_prior.py``);
-* ``init_app`` / ``train``: the lifter ``lifter.pt`` (+ ``lifter.txt``) (``bundlebody.init.train``).
+* ``init_app`` / ``train``: the lifter ``lifter.pt`` (+ ``lifter.txt``) (``bundlebody.training.lifter``).
 
 Both read the shared mocap corpus (``--mocap``, default ``../shared/data/mocap`` next to the repository)
 and cache retargeted sequences under bundlebody's cache folder.
@@ -24,9 +24,9 @@ import typer
 
 from bundlebody.errors import BundleBodyError
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 DEFAULT_MOCAP = REPO.parent / "shared" / "data" / "mocap"
-PACKAGE_DATA = Path(__file__).resolve().parent / "data"
+PACKAGE_DATA = Path(__file__).resolve().parents[1] / "data"
 
 prior_app = typer.Typer(help="The joint-angle prior E_J (pose_prior_cmu*.npz).", no_args_is_help=True, add_completion=False)
 init_app = typer.Typer(help="The per-frame initialiser (the lifter, lifter.pt).", no_args_is_help=True, add_completion=False)
@@ -67,7 +67,7 @@ def prior_fit(
         import torch
 
         from bundlebody.body.anny import AnnyBody
-        from bundlebody.prior.fit import build_priors, plot_samples
+        from bundlebody.training.prior import build_priors, plot_samples
         from bundlebody.prior.files import load_gaussian_mixture
 
         mocap_dir = _mocap(mocap)
@@ -103,13 +103,13 @@ def init_train(
         return
     from dataclasses import replace
 
-    from bundlebody.init.train import TrainConfig, train_lifter
+    from bundlebody.training.lifter import TrainConfig, train_lifter
 
     cfg = TrainConfig(threads=threads)
     changes = {k: v for k, v in (("steps", steps), ("batch", batch), ("seed", seed)) if v is not None}
     cfg = replace(cfg, **changes)
     flags = "".join(f" --{k} {v}" for k, v in changes.items()) + (f" --threads {threads}" if threads != 1 else "")
-    command = f"bundlebody init train{flags} (or: python -m bundlebody.cli_train init train{flags})"
+    command = f"bundlebody init train{flags} (or: python -m bundlebody.training.cli init train{flags})"
     try:
         summary = train_lifter(_mocap(mocap), out, cfg, progress=lambda m: typer.echo(m), command=command)
     except BundleBodyError as error:
@@ -118,11 +118,11 @@ def init_train(
 
 
 def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, loss, no_selection, init_from, weight=0.5) -> None:
-    """``init train --pseudo-labels``: fine-tuning on pseudo-labels (``bundlebody.init.train.finetune_lifter``)."""
+    """``init train --pseudo-labels``: fine-tuning on pseudo-labels (``bundlebody.training.lifter.finetune_lifter``)."""
     from dataclasses import replace
 
-    from bundlebody.init.pseudo_labels import read_pseudo_labels
-    from bundlebody.init.train import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
+    from bundlebody.training.pseudo_labels import read_pseudo_labels
+    from bundlebody.training.lifter import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
 
     try:
         if not datasets:

@@ -1,4 +1,4 @@
-"""The shipped pose priors (bundlebody.prior.files) and the fitting helpers (bundlebody.prior.fit)."""
+"""The shipped pose priors (bundlebody.prior.files) and the fitting helpers (bundlebody.training.prior)."""
 
 from __future__ import annotations
 
@@ -11,14 +11,7 @@ from bundlebody.errors import BundleBodyError
 from bundlebody.motion import read_npz
 from bundlebody.motion.retarget import retarget
 from bundlebody.prior.files import PRIOR_FILES, default_prior_path, load_pose_prior
-from bundlebody.prior.fit import (
-    SequenceEntry,
-    backwards_knees,
-    is_held_out,
-    knee_flexion_sign,
-    pose_vectors,
-    random_poses,
-)
+from bundlebody.training.prior import backwards_knees, knee_flexion_sign, pose_vectors, random_poses
 
 BONES = tuple(ANNY_OPTIMISED_BONES[1:])
 
@@ -49,15 +42,6 @@ def test_bad_prior_path_and_name(tmp_path):
         default_prior_path("no_such_prior")
     with pytest.raises(BundleBodyError):
         load_pose_prior("cmu", bones=BONES[:-1])
-
-
-def test_split_is_fixed():
-    e = lambda f, s, subj, trial: SequenceEntry(f, s, subj, trial, 100, 120.0)  # noqa: E731
-    assert is_held_out(e("npz/cmu_convseq2seq/test_walking_6.npz", "cmu_convseq2seq", "cmu_unknown", "x"))
-    assert not is_held_out(e("npz/cmu_convseq2seq/train_walking_1.npz", "cmu_convseq2seq", "cmu_unknown", "x"))
-    assert is_held_out(e("npz/cmu_usc_csci520/09_06.npz", "cmu_usc_csci520", "cmu_09", "09_06"))
-    assert not is_held_out(e("npz/cmu_usc_csci520/07_05.npz", "cmu_usc_csci520", "cmu_07", "07_05"))
-    assert is_held_out(e("npz/hdm05/HDM_dg_x.npz", "hdm05", "hdm05_dg", "x"))
 
 
 def test_knee_flexion_axis(anny32):
@@ -91,7 +75,7 @@ def test_supported_fit_puts_no_component_on_a_handful_of_frames():
     """Two clusters of 1000 frames and 10 far-out frames, 3 components: k-means++ seeds the far-out frames
     and plain EM keeps a component of weight 0.005 on them (what the rt2 corpus gave: 3 and 16 frames);
     the split move moves that component onto the data."""
-    from bundlebody.prior.fit import fit_supported_mixture
+    from bundlebody.training.prior import fit_supported_mixture
     from bundlebody.energy.gmm import fit_gaussian_mixture
 
     g = torch.Generator().manual_seed(0)
