@@ -475,37 +475,14 @@ def _initialisation(init: str, body, keypoints, lifter: Path | None = None):
     if init == "rest":
         return rest_initialisation(body, keypoints)
     if init.startswith("file:"):
-        return _read_init_file(Path(init[5:]), body, keypoints.shape[0])
+        from bundlebody.fitting import read_initialisation
+
+        return read_initialisation(Path(init[5:]), keypoints.shape[0], len(body.optimised_bones), body.shape_dim)
     if init == "lifter":
         from bundlebody.init.lifter import lifter_initialisation
 
         return lifter_initialisation(body, keypoints, path=lifter)
     raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
-
-
-def _read_init_file(path: Path, body, frames: int):
-    import numpy as np
-    import torch
-
-    from bundlebody.solve.problem import BodyParams
-
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise BundleBodyError("initialisation file not found", where=str(path)) from None
-    except Exception as error:
-        raise BundleBodyError(f"not a readable npz ({error})", where=str(path)) from None
-    B = len(body.optimised_bones)
-    for key, shape in (("pose", (frames, B, 3)), ("camera", (frames, 3)), ("shape", (body.shape_dim,))):
-        if key not in data:
-            raise BundleBodyError(f"missing key {key!r}", where=str(path))
-        if tuple(data[key].shape) != shape:
-            raise BundleBodyError(f"{key!r} has shape {tuple(data[key].shape)}, expected {shape}", where=str(path))
-        if not np.isfinite(data[key]).all():
-            raise BundleBodyError(f"{key!r} has non-finite values", where=str(path))
-    as_t = lambda k: torch.from_numpy(np.asarray(data[k], dtype=np.float64))  # noqa: E731
-    return BodyParams(as_t("shape"), as_t("pose"), as_t("camera"))
 
 
 @app.command()
@@ -810,7 +787,7 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     from tqdm import tqdm
 
     from bundlebody.config import SolverConfig, load_settings, preset, settings_dict
-    from bundlebody.experiments.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, make_benchmark_clip, run_rows
+    from bundlebody.experiments.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, format_table, run_benchmark
     from bundlebody.io.atomic import atomic_write_json
 
     if observation not in ("gt", "detector"):
@@ -838,16 +815,8 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
         from bundlebody.fitting import rest_initialisation as initialise
     else:
         raise BundleBodyError(f"unknown initialiser {init!r} (lifter | rest)", where="--init")
-    sequences = []
-    for f in tqdm(files, desc="sequences", disable=quiet):
-        clip = make_benchmark_clip(body, f, observation, fps, seed, max_frames=max_frames)
-        if write_observations is not None:
-            from bundlebody.experiments.mocap_benchmark import write_observations as write_clip_observations
-
-            write_clip_observations(clip, write_observations)
-        result, _ = run_rows(body, clip, initialise, prior, chosen, weights, solver_config, focal_px=focal_px)
-        sequences.append({"path": str(f), "frames": int(clip.observations.shape[0]),
-                          "retarget_residual_mm": clip.retarget_residual_mm, "rows": result})  # fmt: skip
+    sequences = run_benchmark(body, tqdm(files, desc="sequences", disable=quiet), initialise, prior, observation, fps, seed, chosen,
+                              weights, solver_config, max_frames, focal_px, write_observations)  # fmt: skip
     averaged = average_rows([s["rows"] for s in sequences])
     report = {
         "rows": averaged, "sequences": sequences, "observation": observation, "fps": fps, "seed": seed,
@@ -873,7 +842,7 @@ def benchmark_aist(
 ) -> None:
     """Real cameras: project the sequence's real 3D keypoints into each calibrated camera, fit from each view."""
     try:
-        from bundlebody.experiments.mocap_benchmark import ROWS, run_rows
+        from bundlebody.experiments.mocap_benchmark import ROWS, format_table, run_rows
         from bundlebody.experiments.real_cameras import aist_view_clips
         from bundlebody.init.lifter import lifter_initialisation
         from bundlebody.io.atomic import atomic_write_json
@@ -889,24 +858,6 @@ def benchmark_aist(
             atomic_write_json(json_out, {"sequence": str(sequence), "setting": str(setting), "fps": fps, "views": views, "version": __version__})
     except BundleBodyError as error:
         _fail(error)
-
-
-def format_table(rows: dict, title: str) -> str:
-    """The benchmark table as text, with each row's change against ``init``."""
-    lines = [title, f"{'row':<14}{'MPJPE':>9}{'PA-MPJPE':>10}{'accel':>8}{'ord.depth':>10}{'ms/frame':>10}{'vs init':>18}"]
-    base = rows.get("init")
-    for name, r in rows.items():
-        delta = ""
-        if base is not None and name != "init":
-            delta = f"{100 * (r['mpjpe_mm'] / base['mpjpe_mm'] - 1):+.1f}% / {100 * (r['pa_mpjpe_mm'] / base['pa_mpjpe_mm'] - 1):+.1f}%"
-        lines.append(
-            f"{name:<14}{r['mpjpe_mm']:9.1f}{r['pa_mpjpe_mm']:10.1f}{r['accel_mm']:8.1f}{r['ordinal_depth_acc']:10.3f}{r['ms_per_frame']:10.1f}{delta:>18}"
-        )
-    first = next(iter(rows.values()), {})
-    if "floor_mpjpe_mm" in first:
-        lines.append(f"{'(floor)':<14}{first['floor_mpjpe_mm']:9.1f}{first['floor_pa_mpjpe_mm']:10.1f}"
-                     "   the retargeted truth scored the same way (joint conventions)")  # fmt: skip
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -89,6 +89,29 @@ def rest_initialisation(body: BodyModel, keypoints: torch.Tensor) -> BodyParams:
     return BodyParams(shape, pose, _fill_missing_cameras(camera, conf.sum(-1) > 0))
 
 
+def read_initialisation(path, frames: int, bones: int, shape_dim: int) -> BodyParams:
+    """An initialisation npz (``pose (T, B, 3)``, ``camera (T, 3)`` image px, ``shape (S,)``; a fits.npz has them),
+    read as a user's file: :func:`bundlebody.io.npz.read_npz` (sizes checked against the expected shapes before
+    anything is read, no pickles), every value finite. Raises BundleBodyError naming the file and the key."""
+    import numpy as np
+
+    from bundlebody.io.npz import read_npz
+
+    where = str(path)
+    expected = {"pose": (frames, bones, 3), "camera": (frames, 3), "shape": (shape_dim,)}
+
+    def check(key: str, shape: tuple, dtype) -> None:
+        if key in expected and (dtype.kind not in "fiu" or tuple(shape) != expected[key]):
+            raise BundleBodyError(f"{key!r} has shape {tuple(shape)} ({dtype}), expected {expected[key]} numbers", where=where)
+
+    data = read_npz(path, tuple(expected), max_member_bytes=8 * frames * bones * 3 + 4096, check=check, what="initialisation file")
+    for key, values in data.items():
+        if not np.isfinite(values).all():
+            raise BundleBodyError(f"{key!r} has non-finite values", where=where)
+    as_t = lambda k: torch.from_numpy(np.asarray(data[k], dtype=np.float64))  # noqa: E731
+    return BodyParams(as_t("shape"), as_t("pose"), as_t("camera"))
+
+
 def positive_camera_scale(init: BodyParams) -> BodyParams:
     """``init`` with every frame whose camera scale is not positive and finite (a degenerate closed-form fit,
     a hand-made init file) given the camera of the nearest frame whose scale is; unchanged if none is bad.

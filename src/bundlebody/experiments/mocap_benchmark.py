@@ -254,6 +254,53 @@ def average_rows(per_sequence: Sequence[dict[str, dict]]) -> dict[str, dict]:
     return out
 
 
+def run_benchmark(
+    body: BodyModel,
+    files,
+    initialise: Callable[[BodyModel, torch.Tensor], BodyParams],
+    prior: GaussianMixture | None,
+    observation: str = "detector",
+    fps: float = 10.0,
+    seed: int = 0,
+    rows: Sequence[str] = ROWS,
+    weights: EnergyWeights = PRESETS["h36m"],
+    solver: SolverConfig = SolverConfig(),
+    max_frames: int | None = 300,
+    focal_px: float | None = None,
+    write_observations_to: Path | None = None,
+) -> list[dict]:
+    """``bundlebody benchmark mocap``: each sequence file of ``files`` (an iterable, e.g. a progress bar) made into
+    a clip and run through ``rows``; with ``write_observations_to``, each clip's 2D observations are also written
+    there (:func:`write_observations`). Returns per sequence ``{"path", "frames", "retarget_residual_mm", "rows"}``."""
+    sequences = []
+    for f in files:
+        clip = make_benchmark_clip(body, f, observation, fps, seed, max_frames=max_frames)
+        if write_observations_to is not None:
+            write_observations(clip, write_observations_to)
+        result, _ = run_rows(body, clip, initialise, prior, rows, weights, solver, focal_px=focal_px)
+        sequences.append({"path": str(f), "frames": int(clip.observations.shape[0]),
+                          "retarget_residual_mm": clip.retarget_residual_mm, "rows": result})  # fmt: skip
+    return sequences
+
+
+def format_table(rows: dict, title: str) -> str:
+    """The benchmark table as text, with each row's change against ``init``."""
+    lines = [title, f"{'row':<14}{'MPJPE':>9}{'PA-MPJPE':>10}{'accel':>8}{'ord.depth':>10}{'ms/frame':>10}{'vs init':>18}"]
+    base = rows.get("init")
+    for name, r in rows.items():
+        delta = ""
+        if base is not None and name != "init":
+            delta = f"{100 * (r['mpjpe_mm'] / base['mpjpe_mm'] - 1):+.1f}% / {100 * (r['pa_mpjpe_mm'] / base['pa_mpjpe_mm'] - 1):+.1f}%"
+        lines.append(
+            f"{name:<14}{r['mpjpe_mm']:9.1f}{r['pa_mpjpe_mm']:10.1f}{r['accel_mm']:8.1f}{r['ordinal_depth_acc']:10.3f}{r['ms_per_frame']:10.1f}{delta:>18}"
+        )
+    first = next(iter(rows.values()), {})
+    if "floor_mpjpe_mm" in first:
+        lines.append(f"{'(floor)':<14}{first['floor_mpjpe_mm']:9.1f}{first['floor_pa_mpjpe_mm']:10.1f}"
+                     "   the retargeted truth scored the same way (joint conventions)")  # fmt: skip
+    return "\n".join(lines)
+
+
 def observation_sequence(clip: BenchmarkClip):
     """The clip's 2D observations (the detections the benchmark fits) as a one-person ``KeypointSequence``
     with its image size and frame rate; frames where every keypoint was dropped have nobody."""
@@ -287,5 +334,6 @@ def expand_paths(paths: Sequence[Path]) -> list[Path]:
     return out
 
 
-__all__ = ["ROWS", "BenchmarkClip", "evaluation_rig", "make_benchmark_clip", "run_rows", "average_rows", "expand_paths", "observation_sequence",
+__all__ = ["ROWS", "BenchmarkClip", "evaluation_rig", "format_table", "make_benchmark_clip", "run_benchmark", "run_rows", "average_rows",
+           "expand_paths", "observation_sequence",
            "write_observations"]  # fmt: skip
