@@ -103,3 +103,18 @@ def test_dataclasses_check_their_fields():
     with pytest.raises(BundleBodyError, match="lambda_R"):
         EnergyWeights(lambda_R=math.nan)
     assert EnergyWeights(tau_R=None, camera_translation_cap=None).tau_R is None
+
+
+def test_fit_settings_layers_preset_terms_file_and_iteration_cap(tmp_path):
+    from bundlebody.config import PRESETS, SolverConfig, fit_settings
+
+    weights, solver = fit_settings("h36m")
+    assert weights == PRESETS["h36m"] and solver == SolverConfig()
+    toml = tmp_path / "s.toml"
+    toml.write_text("[energy]\nlambda_I = 3.0\n[solver]\nmax_iterations = 40\n")
+    weights, solver = fit_settings("kinetics", "R,P", toml, 7)
+    assert weights.lambda_I == 3.0 and not weights.use_temporal and weights.use_reprojection
+    assert solver.max_iterations == 7  # the cap is applied last, over the file's 40
+    assert fit_settings("kinetics", None, toml)[1].max_iterations == 40
+    with pytest.raises(BundleBodyError, match="--preset"):
+        fit_settings("nope")

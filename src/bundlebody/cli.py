@@ -96,6 +96,15 @@ def _default_prior(body, quiet: bool):
         return None
 
 
+def _prior(path: Path | None, body, quiet: bool):
+    """``--prior PATH`` (a mixture npz, read as a user's file), or the default prior."""
+    if path is None:
+        return _default_prior(body, quiet)
+    from bundlebody.prior.files import load_gaussian_mixture
+
+    return load_gaussian_mixture(path)
+
+
 @app.command()
 def doctor() -> None:
     """Print what is installed (body models, caches, threads) and what is missing, with the fix for each."""
@@ -281,24 +290,16 @@ def _video_backend(backend: str | None, detections: Path | None) -> str:
 
 def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, detections, max_frames, quiet, backend="blazepose", focal="auto",
                lifter=None, overlay=True, detect_every=None, overlay_style="mesh") -> None:
-    from dataclasses import replace
-
     from tqdm import tqdm
 
-    from bundlebody.config import SolverConfig, load_settings, preset
+    from bundlebody.config import fit_settings
     from bundlebody.fit_video import fit_video
-    from bundlebody.prior.files import load_gaussian_mixture
 
     if not video.exists():
         raise BundleBodyError("video not found", where=str(video))
-    weights = preset(preset_name).with_terms(terms)
-    solver_config = SolverConfig()
-    if config is not None:
-        weights, solver_config = load_settings(config, weights, solver_config)
-    if max_iters is not None:
-        solver_config = replace(solver_config, max_iterations=max_iters)
+    weights, solver_config = fit_settings(preset_name, terms, config, max_iters)
     body = load_body(quiet)
-    prior = load_gaussian_mixture(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    prior = _prior(prior_path, body, quiet)
     bars: dict = {}
 
     def status(stage: str, done: int, total: int) -> None:
@@ -334,23 +335,15 @@ def stage_times(timings: dict, frames: int) -> str:
 
 
 def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_path, quiet, focal="none", lifter=None) -> None:
-    from dataclasses import replace
-
     import torch
     from tqdm import tqdm
 
-    from bundlebody.config import SolverConfig, load_settings, preset
+    from bundlebody.config import fit_settings
     from bundlebody.fitting import fit_keypoints
     from bundlebody.io.fits import write_fit
     from bundlebody.io.keypoints import read_keypoints
-    from bundlebody.prior.files import load_gaussian_mixture
 
-    weights = preset(preset_name).with_terms(terms)
-    solver_config = SolverConfig()
-    if config is not None:
-        weights, solver_config = load_settings(config, weights, solver_config)
-    if max_iters is not None:
-        solver_config = replace(solver_config, max_iterations=max_iters)
+    weights, solver_config = fit_settings(preset_name, terms, config, max_iters)
     sequence = read_keypoints(input)
     if sequence.max_people > 1:
         _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_config, init, prior_path, quiet, focal, lifter)
@@ -361,7 +354,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     image_size = _image_size(sequence, input, quiet)
     focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
-    prior = load_gaussian_mixture(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    prior = _prior(prior_path, body, quiet)
     start = _initialisation(init, body, keypoints, lifter)
     bar = None if quiet else tqdm(total=solver_config.max_iterations, desc=f"{solver} iterations", unit="it", leave=False)
 
@@ -389,7 +382,6 @@ def _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_
 
     from bundlebody.fit_video import fit_keypoint_people
     from bundlebody.fitting import rest_initialisation
-    from bundlebody.prior.files import load_gaussian_mixture
 
     if init.startswith("file:"):
         raise BundleBodyError(f"{input} has up to {sequence.max_people} people per frame; --init file: sets one person's "
@@ -399,7 +391,7 @@ def _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_
     image_size = _image_size(sequence, input, quiet)
     focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
-    prior = load_gaussian_mixture(prior_path) if prior_path is not None else _default_prior(body, quiet)
+    prior = _prior(prior_path, body, quiet)
     initialise = rest_initialisation if init == "rest" else _lifter_init(lifter)
     bar = None if quiet else tqdm(desc="fit", unit="track", leave=True)
 
@@ -786,7 +778,7 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
                      lifter=None, write_observations=None) -> None:
     from tqdm import tqdm
 
-    from bundlebody.config import SolverConfig, load_settings, preset, settings_dict
+    from bundlebody.config import fit_settings, settings_dict
     from bundlebody.experiments.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, format_table, run_benchmark
     from bundlebody.io.atomic import atomic_write_json
 
@@ -800,9 +792,7 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     missing = [str(f) for f in files if not f.exists()]
     if missing or not files:
         raise BundleBodyError(f"no such sequence file(s): {', '.join(missing) or 'none given'}", where="PATH")
-    weights, solver_config = preset(preset_name), SolverConfig()
-    if config is not None:
-        weights, solver_config = load_settings(config, weights, solver_config)
+    weights, solver_config = fit_settings(preset_name, None, config)
     focal_px = _focal_px(focal, IMAGE_SIZE)
     _check_lifter(lifter, init)
     body = load_body(quiet)

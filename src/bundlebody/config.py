@@ -205,6 +205,22 @@ def preset(name: str) -> EnergyWeights:
         raise BundleBodyError(f"unknown preset {name!r} (have {', '.join(PRESETS)})", where="--preset") from None
 
 
+def fit_settings(preset_name: str, terms: str | None = None, config: Path | None = None, max_iterations: int | None = None
+                 ) -> tuple[EnergyWeights, SolverConfig]:  # fmt: skip
+    """The weights and solver settings of one fit, assembled as every command does: the preset, its terms
+    switched (``EnergyWeights.with_terms``, None: all), a settings TOML on top (:func:`load_settings`), then an
+    iteration cap."""
+    weights = preset(preset_name)
+    if terms is not None:
+        weights = weights.with_terms(terms)
+    solver = SolverConfig()
+    if config is not None:
+        weights, solver = load_settings(config, weights, solver)
+    if max_iterations is not None:
+        solver = replace(solver, max_iterations=max_iterations)
+    return weights, solver
+
+
 def _overrides(cls: type, table: Any, where: str) -> dict[str, Any]:
     if not isinstance(table, dict):
         raise BundleBodyError(f"must be a table of settings (a [section] of name = value lines), got {table!r}", where=where)
