@@ -3,7 +3,7 @@ that takes more than 20 s) fails.
 
 Readers: COCO results JSON, OpenPose folders, bundlebody keypoint npz and JSON, TOML settings, pose prior
 npz (``prior.files.load_gaussian_mixture``), fits npz (``io.fits.read_fits``), conventions npz
-(``motion.conventions.load_conventions``). Inputs are mutations of real, valid files
+(``motion.conventions.load_conventions``), mocap npz (``motion.npz.read_npz``). Inputs are mutations of real, valid files
 (``fuzz_inputs``). The default suite runs a bounded Hypothesis search per reader (a few seconds each); the
 ``slow`` tests run a seeded mutator for ``BUNDLEBODY_FUZZ_SECONDS`` (default 60) per reader and print how
 many inputs they tried::
@@ -44,6 +44,7 @@ from bundlebody.io.keypoints import (
 )
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.motion.conventions import CONVENTION_FILES, load_conventions
+from bundlebody.motion.npz import read_npz as read_motion_npz
 from bundlebody.prior.files import load_gaussian_mixture, save_gaussian_mixture
 
 SECONDS_PER_INPUT = 20
@@ -112,7 +113,9 @@ def seeds(tmp_path_factory):
                           L.expand(G, D, D).clone(), bones=("b0", "b1"), provenance="fuzz seed")  # fmt: skip
     save_gaussian_mixture(mix, folder / "p.npz")
     return {"keypoints": _npz_arrays(folder / "k.npz"), "prior": _npz_arrays(folder / "p.npz"),
-            "conventions": _npz_arrays(Path(str(resources.files("bundlebody").joinpath("data", CONVENTION_FILES[0]))))}
+            "conventions": _npz_arrays(Path(str(resources.files("bundlebody").joinpath("data", CONVENTION_FILES[0])))),
+            "motion": _npz_arrays(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mocap" / "npz" / "cmu_convseq2seq"
+                                  / "test_walking_10.npz")}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -169,6 +172,7 @@ def _case(name: str, rng: random.Random, folder: Path, arrays: dict) -> tuple:
         "prior": (load_gaussian_mixture, "p.npz", lambda: fz.mutate_npz(rng, arrays["prior"])),
         "fits": (_fits, "fits.npz", lambda: fz.mutate_npz(rng, arrays["fits"])),
         "conventions": (load_conventions, "c.npz", lambda: fz.mutate_npz(rng, arrays["conventions"])),
+        "motion": (read_motion_npz, "m.npz", lambda: fz.mutate_npz(rng, arrays["motion"])),
     }
     reader, filename, make = makers[name]
     path = folder / filename
@@ -177,7 +181,7 @@ def _case(name: str, rng: random.Random, folder: Path, arrays: dict) -> tuple:
 
 
 READERS = ["coco", "coco_any", "openpose", "openpose_any", "keypoints_json", "keypoints_npz", "settings", "prior", "fits",
-           "conventions"]  # fmt: skip
+           "conventions", "motion"]  # fmt: skip
 
 
 def _arrays(name: str, request) -> dict:

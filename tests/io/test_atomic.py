@@ -175,11 +175,6 @@ def test_nested_result_names_are_allowed_and_others_refused(tmp_path):
     assert (target / "tracks" / "1" / "mine.csv").read_text() == "y"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ResultFolder._check_target treats a plain file directly inside a nested folder as a subfolder "
-    "holding itself, so the error names a path that does not exist: 'tracks/notes.txt/notes.txt'",
-)
 def test_a_stray_file_directly_in_a_nested_folder_is_named_by_its_own_path(tmp_path):
     target = tmp_path / "video"
     _write_result(target / "tracks", **{"notes.txt": "mine"})
@@ -188,11 +183,6 @@ def test_a_stray_file_directly_in_a_nested_folder_is_named_by_its_own_path(tmp_p
             pass
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ResultFolder._check_target accepts a plain file directly inside a nested folder when its name is one "
-    "the subfolders may hold (tracks/fits.npz), although no result writes it there, and the swap then deletes it",
-)
 def test_a_file_directly_in_a_nested_folder_is_foreign_even_with_an_own_name(tmp_path):
     target = tmp_path / "video"
     _write_result(target / "tracks", **{"fits.npz": "the user's file"})

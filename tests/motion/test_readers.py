@@ -468,7 +468,7 @@ def test_asf_amc_errors(tmp_path: Path) -> None:
 def test_npz_errors(tmp_path: Path) -> None:
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip file at all")
-    _raises_at(lambda: read_npz(junk), junk, match="not a readable npz")
+    _raises_at(lambda: read_npz(junk), junk, match="not an .npz file")
     good = tmp_path / "good.npz"
     F = 5
     joints = np.zeros((F, 2, 3), np.float32)
@@ -476,7 +476,18 @@ def test_npz_errors(tmp_path: Path) -> None:
     assert read_npz(good).num_frames == F
     cut = tmp_path / "cut.npz"
     cut.write_bytes(good.read_bytes()[:200])
-    _raises_at(lambda: read_npz(cut), cut, match="not a readable npz")
+    _raises_at(lambda: read_npz(cut), cut, match="not an .npz file|not a readable .npz")
+    # a member that declares more than a motion file may hold is refused before it is inflated
+    import bundlebody.motion.npz as motion_npz
+
+    big = tmp_path / "big.npz"
+    np.savez(big, joints3d=np.zeros((F, 2, 3)), fps=30.0, extra=np.zeros(4096))
+    limit = motion_npz.MAX_FILE_BYTES
+    motion_npz.MAX_FILE_BYTES = 4096
+    try:
+        _raises_at(lambda: read_npz(big), big, match="declare .* bytes in all")
+    finally:
+        motion_npz.MAX_FILE_BYTES = limit
     nojoints = tmp_path / "nojoints.npz"
     np.savez(nojoints, fps=np.float32(30))
     _raises_at(lambda: read_npz(nojoints), nojoints, match="missing field 'joints3d'")

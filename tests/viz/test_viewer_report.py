@@ -258,7 +258,7 @@ def test_report_bad_input(fits_a, tmp_path):
     with pytest.raises(BundleBodyError, match=r"v3/fits\.npz.*version 3"):
         report_mod.write_report([bad], out)
     (tmp_path / "junk.npz").write_bytes(b"junk")
-    with pytest.raises(BundleBodyError, match=r"junk\.npz.*not a readable fits npz"):
+    with pytest.raises(BundleBodyError, match=r"junk\.npz.*not an \.npz file"):
         report_mod.write_report([tmp_path / "junk.npz"], out)
     with pytest.raises(BundleBodyError, match=r"no_obs\.npz.*missing key 'observed2d'"):
         report_mod.write_report([_rewrite(fits_a, tmp_path / "no_obs.npz", observed2d=None)], out)

@@ -203,8 +203,10 @@ class ResultFolder:
                 sub = target / name
                 if sub.is_dir():
                     for child in sorted(sub.iterdir()):
-                        inner = [c.name for c in child.iterdir()] if child.is_dir() else [child.name]
-                        foreign += [f"{name}/{child.name}/{n}" for n in inner if n not in allowed]
+                        if not child.is_dir() or child.is_symlink():  # the nested folder holds folders only (one per item)
+                            foreign.append(f"{name}/{child.name}")
+                            continue
+                        foreign += [f"{name}/{child.name}/{c.name}" for c in sorted(child.iterdir()) if c.name not in allowed]
             if foreign:
                 raise self._error(
                     f"holds files this command did not write ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}); "

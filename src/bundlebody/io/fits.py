@@ -45,6 +45,10 @@ from bundlebody.io.atomic import ResultFolder, atomic_save_npz, atomic_write_tex
 FORMAT = "bundlebody-fits"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
+MAX_MEMBER_BYTES = 1 << 30
+"""Most bytes one array of a fits file may declare (an hour at 60 fps takes under 100 MB per array)."""
+MAX_FILE_BYTES = 4 << 30
+"""Most bytes all the arrays of a fits file may declare together."""
 FIT_FILES = {"fits.npz", "summary.json"}
 """What :func:`write_fit` puts in its folder."""
 FIT_FOLDER_NAMES = FIT_FILES | {"demo.png", "report.html", "fits.view.html", "fits.report.html", "fits.bvh", "fits.gltf", "fits.glb",
@@ -240,14 +244,12 @@ def read_fits(path: Path) -> dict[str, np.ndarray]:
 
     A version 1 file gets ``first_frame`` (0) and ``observed`` (frames with a confident fitted detection).
     """
+    from bundlebody.io.npz import read_npz
+
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise BundleBodyError("fits file not found", where=str(path)) from None
-    except Exception as error:
-        raise BundleBodyError(f"not a readable fits npz ({error})", where=str(path)) from None
+    # A user's file: sizes checked before anything is inflated (io.npz), no pickles.
+    data = read_npz(path, (), every_member=True, max_member_bytes=MAX_MEMBER_BYTES, max_total_bytes=MAX_FILE_BYTES,
+                    what="fits file")  # fmt: skip
     if str(data.get("format", "")) != FORMAT:
         raise BundleBodyError(f"not a bundlebody fits file (format {str(data.get('format', 'missing'))!r})", where=str(path))
     if "format_version" not in data:

@@ -151,10 +151,14 @@ def read_npz(
     max_member_bytes: int,
     check: HeaderCheck | None = None,
     what: str = "file",
+    every_member: bool = False,
+    max_total_bytes: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Read the arrays ``keys`` (all required) and ``optional`` (when present) from an npz, safely.
 
     ``check(key, shape, dtype)`` may raise BundleBodyError on a header, before its data is read.
+    ``every_member``: also read every other ``.npy`` member (a format with open-ended keys); ``max_total_bytes``:
+    refuse an archive whose members to be read declare more than this in all, before any is read.
     Returns writable arrays. Raises BundleBodyError naming the file for every problem (see module docstring).
     """
     path = Path(path)
@@ -180,6 +184,14 @@ def read_npz(
             missing = [k for k, required in wanted if required and f"{k}.npy" not in names]
             if missing:
                 raise BundleBodyError(f"not a {what}: missing {', '.join(map(repr, missing))}", where=where)
+            if every_member:
+                listed = {k for k, _ in wanted}
+                wanted += [(n[:-4], False) for n in sorted(names) if n.endswith(".npy") and n[:-4] not in listed]
+            if max_total_bytes is not None:
+                total = sum(archive.getinfo(f"{k}.npy").file_size for k, _ in wanted if f"{k}.npy" in names)
+                if total > max_total_bytes:
+                    raise BundleBodyError(f"the {what}'s arrays declare {total:,} bytes in all, more than the "
+                                          f"{max_total_bytes:,} bytes bundlebody reads", where=where)  # fmt: skip
             for key, _ in wanted:
                 name = f"{key}.npy"
                 if name not in names:
@@ -229,4 +241,8 @@ def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, wher
                     raise BundleBodyError(f"{key!r} is truncated ({done:,} of {nbytes:,} bytes)", where=where)
                 raw[done : done + len(chunk)] = np.frombuffer(chunk, dtype=np.uint8)
                 done += len(chunk)
+    if dtype.kind == "U" and count:  # numpy does not check code points; str() of one past U+10FFFF fails later
+        points = array.view(np.dtype("u4").newbyteorder(dtype.byteorder))  # UCS-4, in the file's byte order
+        if int(points.max(initial=0)) > 0x10FFFF:
+            raise BundleBodyError(f"{key!r} holds text that is not valid Unicode", where=where)
     return array.reshape(shape, order="F" if fortran else "C")

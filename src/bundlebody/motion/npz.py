@@ -10,16 +10,41 @@ keeps every other field in ``Motion.metadata`` (``floor_y_p05`` stays the file's
 from __future__ import annotations
 
 import warnings
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from bundlebody.body.model import STD17_NAMES
 from bundlebody.errors import BundleBodyError
+from bundlebody.io.npz import read_npz as read_safely
 from bundlebody.motion.types import Motion, glitch_mask_from_std17, quat_y_up_to_z_up, y_up_to_z_up
 
+MAX_MEMBER_BYTES = 1 << 30
+"""Most bytes one array of a motion file may declare (ten minutes of 120 fps mocap with 100 joints: ~230 MB)."""
+MAX_FILE_BYTES = 4 << 30
+"""Most bytes all its arrays may declare together."""
 _ARRAY_FIELDS = ("joints3d", "joint_names", "parents", "local_quat_xyzw", "std17", "std17_names", "glitch_mask", "fps")
+
+
+def _text(arrays: dict, key: str, default: str, where: str) -> str:
+    """A one-value text field, lower-cased (``default`` when absent)."""
+    if key not in arrays:
+        return default
+    value = arrays[key]
+    if value.size != 1:
+        raise BundleBodyError(f"field {key!r} must be one value, got shape {value.shape}", where=where)
+    return str(value.reshape(()).item()).lower()
+
+
+def _numbers(arrays: dict, key: str, where: str, dtype=np.float64, default=None) -> np.ndarray:
+    """A numeric field as ``dtype`` (text or complex values are a one-line error naming the field)."""
+    value = arrays.get(key, default)
+    if value is None:
+        raise BundleBodyError(f"missing field {key!r}", where=where)
+    value = np.asarray(value)
+    if value.dtype.kind not in "biuf":
+        raise BundleBodyError(f"field {key!r} must hold real numbers, got dtype {value.dtype}", where=where)
+    return value.astype(dtype)
 
 
 def _scalar(value: np.ndarray):
@@ -68,23 +93,21 @@ def read_npz(path: str | Path, *, max_frames: int | None = None) -> Motion:
     where = str(path)
     if not path.is_file():
         raise BundleBodyError("no such file", where=where)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise BundleBodyError(f"not a readable npz file ({type(exc).__name__}: {exc})", where=where) from None
+    # A user's file: sizes checked before anything is inflated (io.npz), no pickles.
+    arrays = read_safely(path, (), every_member=True, max_member_bytes=MAX_MEMBER_BYTES, max_total_bytes=MAX_FILE_BYTES,
+                         what="motion file")  # fmt: skip
     for key in ("joints3d", "fps"):
         if key not in arrays:
             raise BundleBodyError(f"missing field {key!r}", where=where)
 
-    joints = np.asarray(arrays["joints3d"], dtype=np.float64)
+    joints = _numbers(arrays, "joints3d", where)
     if joints.ndim != 3 or joints.shape[-1] != 3 or joints.shape[0] < 1:
         raise BundleBodyError(f"field 'joints3d' must be (F, J, 3), got {joints.shape}", where=where)
     F, J, _ = joints.shape
-    up = str(arrays["up_axis"].item()).lower() if "up_axis" in arrays else "y"
+    up = _text(arrays, "up_axis", "y", where)
     if up not in ("y", "z"):
         raise BundleBodyError(f"field 'up_axis' is {up!r}; only 'y' or 'z' are understood", where=where)
-    units = str(arrays["units"].item()).lower() if "units" in arrays else "metres"
+    units = _text(arrays, "units", "metres", where)
     if units not in ("metres", "meters", "m"):
         raise BundleBodyError(f"field 'units' is {units!r}; only metres are understood", where=where)
     convert = y_up_to_z_up if up == "y" else (lambda a: a)
@@ -92,26 +115,26 @@ def read_npz(path: str | Path, *, max_frames: int | None = None) -> Motion:
     names = [str(n) for n in arrays.get("joint_names", np.array([f"joint_{j}" for j in range(J)]))]
     if len(names) != J:
         raise BundleBodyError(f"field 'joint_names' has {len(names)} names for {J} joints", where=where)
-    parents = np.asarray(arrays.get("parents", np.full(J, -1)), dtype=np.int64).reshape(-1)
+    parents = _numbers(arrays, "parents", where, np.int64, np.full(J, -1)).reshape(-1)
     if parents.shape != (J,):
         raise BundleBodyError(f"field 'parents' must be ({J},), got {parents.shape}", where=where)
-    try:
-        fps = float(arrays["fps"])
-    except (TypeError, ValueError):
-        raise BundleBodyError(f"field 'fps' is not a number: {arrays['fps']!r}", where=where) from None
+    rate = _numbers(arrays, "fps", where)
+    if rate.size != 1:
+        raise BundleBodyError(f"field 'fps' must be one number, got shape {rate.shape}", where=where)
+    fps = float(rate.reshape(()))
 
     meta: dict = {"path": where, "fk_convention": None}
     rot = None
     if "local_quat_xyzw" in arrays:
-        q = np.asarray(arrays["local_quat_xyzw"], dtype=np.float64)
+        q = _numbers(arrays, "local_quat_xyzw", where)
         if q.shape != (F, J, 4):
             raise BundleBodyError(f"field 'local_quat_xyzw' must be {(F, J, 4)}, got {q.shape}", where=where)
         rot = quat_y_up_to_z_up(q) if up == "y" else q
 
-    mask = np.asarray(arrays["glitch_mask"], dtype=bool).reshape(-1) if "glitch_mask" in arrays else None
+    mask = _numbers(arrays, "glitch_mask", where, bool).reshape(-1) if "glitch_mask" in arrays else None
     std = None
     if "std17" in arrays:
-        raw = np.asarray(arrays["std17"], dtype=np.float64)
+        raw = _numbers(arrays, "std17", where)
         if raw.ndim != 3 or raw.shape[-1] != 3:
             raise BundleBodyError(f"field 'std17' must be (F, 17, 3), got {raw.shape}", where=where)
         std_names = [str(n) for n in arrays.get("std17_names", np.array(STD17_NAMES))]
