@@ -44,7 +44,13 @@ def _numbers(arrays: dict, key: str, where: str, dtype=np.float64, default=None)
     value = np.asarray(value)
     if value.dtype.kind not in "biuf":
         raise BundleBodyError(f"field {key!r} must hold real numbers, got dtype {value.dtype}", where=where)
-    return value.astype(dtype)
+    kind = np.dtype(dtype).kind
+    if kind in "iub" and value.dtype.kind == "f" and not (np.isfinite(value) & (value == np.round(value))).all():
+        raise BundleBodyError(f"field {key!r} must hold whole numbers", where=where)
+    if kind in "iu" and value.size and (np.abs(value) > 2**31).any():
+        raise BundleBodyError(f"field {key!r} holds numbers out of range", where=where)
+    with np.errstate(all="ignore"):  # a long double beyond float64 becomes inf, which the checks downstream see
+        return value.astype(dtype)
 
 
 def _scalar(value: np.ndarray):
