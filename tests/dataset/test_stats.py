@@ -226,12 +226,6 @@ def test_show_overlay_returns_the_stored_overlay_and_none_where_it_cannot(tmp_pa
     assert not (out / "show").exists() or not any((out / "show").glob("*.mp4"))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=pytest.fail.Exception,
-    reason="show_overlay calls body() (loads the body model) before finding that the source video is unreadable; "
-    "its docstring says body() is called only when the overlay is rendered from a readable video",
-)
 def test_show_overlay_does_not_load_the_body_for_an_unreadable_video(tmp_path, settings, fit_file):
     junk = tmp_path / "junk.avi"
     junk.write_text("not a video")

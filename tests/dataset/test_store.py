@@ -16,7 +16,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -251,7 +250,7 @@ def test_a_failed_compile_leaves_the_previous_build_in_place(tmp_path, settings)
     files = {p.name: p.read_bytes() for p in previous.shards}
     bad = next(k for k in keys if k.startswith("short"))
     (store.results_dir(out) / bad / "frames.parquet").write_bytes(b"PAR1 but not really")  # damaged after its commit
-    with pytest.raises((pa.ArrowException, BundleBodyError)):
+    with pytest.raises(BundleBodyError, match=rf"{bad}/frames\.parquet: a committed result is damaged .*delete its result folder"):
         store.compile_dataset(out, keys, rule, {}, shard_rows=1000)
     assert [n.split("-")[1] for n in _hidden(out)] == ["compile"]  # only its own staging folder is left
     assert store.read_summary(out)["generation"] == previous.summary["generation"]

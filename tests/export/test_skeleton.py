@@ -267,12 +267,6 @@ def test_top_influences_keeps_the_largest_and_renormalises(count):
     assert np.abs(weight.sum(1, dtype=np.float32) - 1).max() <= 2 * np.finfo(np.float32).eps
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="top_influences promises rows that sum to 1 in float32 arithmetic, but adding the rounding residual to the "
-    "largest weight leaves some rows one ulp below 1 (about 8% of random rows)",
-)
 def test_top_influences_rows_sum_exactly_to_one_in_float32():
     row = np.array([[0.000713369687445172, 0.6628483304808755, 0.3168534881030067, 0.019584811728672637]])
     _, weight = top_influences(row, 4)

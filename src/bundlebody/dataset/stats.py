@@ -114,9 +114,14 @@ def show_overlay(dataset: Path, video_id: str, out: Path | None = None, body: Ca
     fits = [read_fits(p) for p in sorted(folder.glob("tracks/*/fits.npz"))]
     if not fits or not source.is_file():
         return None
+    from bundlebody.video.decode import probe
     from bundlebody.viz.mesh import TrackBody
     from bundlebody.viz.overlay import render_overlay
 
+    try:
+        probe(source)  # an unreadable video: nothing to draw on, so no body model to load
+    except BundleBodyError:
+        return None
     model = body() if body is not None else None
     same_body = model is not None and all(str(f["body_model"]) == model.name for f in fits)
     bodies = [TrackBody.from_arrays(f) for f in fits] if same_body else None

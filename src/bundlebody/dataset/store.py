@@ -100,8 +100,17 @@ def _fsync_tree(folder: Path) -> None:
                 os.fsync(fh.fileno())
 
 
+def _read_committed(path: Path) -> pa.Table:
+    """A committed result's table; a damaged file is a one-line error naming it."""
+    try:
+        return pq.read_table(path)
+    except (pa.ArrowException, OSError) as error:
+        raise BundleBodyError(f"a committed result is damaged ({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}); "
+                              "delete its result folder to fit that clip again", where=str(path)) from None  # fmt: skip
+
+
 def read_clip_rows(dataset: Path, keys: list[str]) -> pa.Table:
-    tables = [pq.read_table(results_dir(dataset) / key / "clips.parquet") for key in keys]
+    tables = [_read_committed(results_dir(dataset) / key / "clips.parquet") for key in keys]
     return pa.concat_tables(tables) if tables else clips_table([])
 
 
@@ -151,7 +160,7 @@ def compile_dataset(dataset: Path, keys: list[str], rule: SelectionRule, setting
         pending, pending_rows = [], 0
 
     for key in keys:
-        table = pq.read_table(results_dir(dataset) / key / "frames.parquet")
+        table = _read_committed(results_dir(dataset) / key / "frames.parquet")
         if table.num_rows == 0:
             continue
         video_id = table.column("video_id")[0].as_py()

@@ -146,7 +146,7 @@ def top_influences(weights: np.ndarray, count: int = 4) -> tuple[np.ndarray, np.
     """The ``count`` largest weights per vertex, renormalised: ``(V, count)`` indices and float32 weights.
 
     Slots without influence get weight 0 and joint index 0 (glTF practice: the validator flags zero-weight
-    slots that name another joint; a duplicate index with zero weight is allowed). The float32 weights are corrected so that each row sums to 1 in float32 arithmetic.
+    slots that name another joint; a duplicate index with zero weight is allowed). The float32 weights are corrected so that each row, added slot by slot in float32, sums to exactly 1.
     """
     order = np.argsort(-weights, axis=1, kind="stable")[:, :count]
     top = np.take_along_axis(weights, order, 1)
@@ -154,7 +154,16 @@ def top_influences(weights: np.ndarray, count: int = 4) -> tuple[np.ndarray, np.
     top = top / top.sum(1, keepdims=True)
     order = np.where(top > 0, order, 0)
     w32 = top.astype(np.float32)
-    w32[:, 0] += np.float32(1.0) - w32.sum(1, dtype=np.float32)  # the largest absorbs the rounding
+    # The last weight in use takes what the others leave, in float32 added slot by slot as a reader adds them:
+    # that partial sum s lies in [0.5, 1] (the larger weights come first), so 1 - s is exact (Sterbenz) and
+    # s + (1 - s) rounds to exactly 1.
+    rows = np.arange(w32.shape[0])
+    last = (w32 > 0).sum(1) - 1
+    partial = np.zeros(w32.shape[0], dtype=np.float32)
+    for k in range(w32.shape[1]):
+        partial = np.where(k < last, partial + w32[:, k], partial)
+    rest = np.float32(1.0) - partial
+    w32[rows, last] = np.where(rest >= 0, rest, w32[rows, last])
     return order.astype(np.int64), w32
 
 
