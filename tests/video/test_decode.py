@@ -178,3 +178,21 @@ def test_threaded_decoding_of_a_real_h264_video_is_exact(shared_data):
         pytest.skip(f"{path} not in the shared data")
     for a, b in zip(iter_frames(path, 0, 6, threads=True), iter_frames(path, 0, 6), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("rotation", [0, 90])
+def test_frames_scaled_while_decoded_match_a_resize_of_the_full_frame(tmp_path, rotation):
+    """``iter_frames(size=...)`` gives the displayed frame at that size (a rotated file's sides swapped as it is
+    displayed), within a few grey levels of decoding at full size and resizing bilinearly."""
+    from PIL import Image
+
+    g = np.random.default_rng(3)
+    smooth = [np.repeat(np.repeat(g.integers(0, 255, size=(8, 12, 3), dtype=np.uint8), 8, 0), 8, 1) for _ in range(2)]
+    path = _write(tmp_path / f"s{rotation}.mov", smooth, rotation=rotation if rotation else None)
+    full = list(iter_frames(path))
+    shown = (full[0].shape[1] // 2, full[0].shape[0] // 2)  # (width, height) as displayed
+    small = list(iter_frames(path, size=shown))
+    assert len(small) == 2 and small[0].shape == (shown[1], shown[0], 3)
+    for a, b in zip(full, small):
+        expected = np.asarray(Image.fromarray(a).resize(shown, Image.BILINEAR)).astype(int)
+        assert np.abs(expected - b).mean() < 4.0

@@ -186,12 +186,15 @@ def _rotation(frame) -> int:
     return int(round(angle / 90.0)) * 90 % 360
 
 
-def _to_rgb(frame, autorotate: bool) -> np.ndarray:
-    image = frame.to_ndarray(format="rgb24")
-    if autorotate:
-        k = _rotation(frame) // 90
-        if k:
-            image = np.ascontiguousarray(np.rot90(image, k=k))
+def _to_rgb(frame, autorotate: bool, size: tuple[int, int] | None = None) -> np.ndarray:
+    k = _rotation(frame) // 90 if autorotate else 0
+    if size is None:
+        image = frame.to_ndarray(format="rgb24")
+    else:  # scaled in the colour conversion (FFmpeg's swscale, bilinear), in the stored frame's orientation
+        width, height = (size[1], size[0]) if k % 2 else size
+        image = frame.to_ndarray(width=int(width), height=int(height), format="rgb24", interpolation="BILINEAR")
+    if k:
+        image = np.ascontiguousarray(np.rot90(image, k=k))
     return image
 
 
@@ -244,8 +247,11 @@ def iter_frames(
     *,
     autorotate: bool = True,
     threads: bool = False,
+    size: tuple[int, int] | None = None,
 ) -> Iterator[np.ndarray]:
-    """Yield the frames ``start <= i < stop`` (``stop=None``: to the end) as ``(H, W, 3)`` RGB uint8.
+    """Yield the frames ``start <= i < stop`` (``stop=None``: to the end) as ``(H, W, 3)`` RGB uint8; with ``size``
+    ``(width, height)`` px (as displayed), scaled to it while they are converted to RGB (far cheaper than
+    converting at full size and resizing after).
 
     Frames before ``start`` are decoded but not converted (exact, no seeking). A ``stop`` beyond the
     end simply ends the iteration; the errors of :func:`count_frames` (truncation, corruption) are
@@ -264,7 +270,7 @@ def iter_frames(
                 continue
             if stop is not None and index >= stop:
                 break
-            yield _to_rgb(frame, autorotate)
+            yield _to_rgb(frame, autorotate, size)
     finally:
         container.close()
 

@@ -138,11 +138,10 @@ def render_overlay(
     try:
         with av.open(str(tmp), "w") as container:
             stream = _video_stream(container, fps, width, height, preset)
-            for t, frame in enumerate(prefetched(iter_frames(video))):  # decoded on a thread of its own
+            decoded = iter_frames(video, size=size if scale < 1.0 else None)  # scaled as it is decoded
+            for t, frame in enumerate(prefetched(decoded)):  # decoded on a thread of its own
                 if T and t >= T:
                     break
-                if scale < 1.0:
-                    frame = np.asarray(Image.fromarray(frame).resize(size, Image.BILINEAR))
                 skeletons, seen = skeletons_at(t, tracks_2d, observed, first_frames)
                 drawn = frame
                 if meshes is not None:
