@@ -73,7 +73,7 @@ def test_real_aist_setting_matches_the_file_and_an_independent_rodrigues(shared_
 
 @pytest.mark.parametrize(
     "changes, missing",
-    [({"matrix": None}, "matrix"), ({"distortions": [0.1]}, "index"), ({"rotation": [1.0, 2.0]}, "unpack"), ({"rotation": "abc"}, "")],
+    [({"matrix": None}, "matrix"), ({"distortions": [0.1]}, "needs at least k1, k2"), ({"rotation": [1.0, 2.0]}, r"must have shape \(3,\)"), ({"rotation": "abc"}, "")],
     ids=["no-matrix", "one-distortion", "two-rotation-values", "rotation-text"],
 )
 def test_a_bad_camera_names_the_file_and_the_camera_index(tmp_path, changes, missing):
@@ -86,22 +86,18 @@ def test_a_bad_camera_names_the_file_and_the_camera_index(tmp_path, changes, mis
 
 
 def test_an_unreadable_or_malformed_file_is_named(tmp_path):
-    with pytest.raises(BundleBodyError, match=r"nothing\.json: not a readable camera setting file"):
+    with pytest.raises(BundleBodyError, match=r"nothing\.json: camera setting file not found"):
         read_aist_setting(tmp_path / "nothing.json")
     with pytest.raises(BundleBodyError, match=r"broken\.json: not a readable camera setting file"):
         read_aist_setting(_write(tmp_path, '[{"name": "c01",', "broken.json"))
 
 
-@pytest.mark.xfail(strict=True, reason="read_aist_setting iterates whatever the JSON holds: a file holding null or a number "
-                   "raises a bare TypeError ('NoneType' object is not iterable) instead of a BundleBodyError naming the file")  # fmt: skip
 @pytest.mark.parametrize("content", ["null", "5"])
 def test_a_file_that_is_not_a_list_of_cameras_is_refused(tmp_path, content):
     with pytest.raises(BundleBodyError, match=r"setting\.json"):
         read_aist_setting(_write(tmp_path, content))
 
 
-@pytest.mark.xfail(strict=True, reason="read_aist_setting checks no shapes: a one-value size, a (1, 2) matrix or a "
-                   "two-value translation is accepted and fails later, in project() or aist_view_clips")  # fmt: skip
 @pytest.mark.parametrize("changes", [{"size": [1920]}, {"matrix": [[1.0, 2.0]]}, {"translation": [1.0, 2.0]}], ids=["size", "matrix", "translation"])
 def test_a_field_of_the_wrong_shape_is_refused(tmp_path, changes):
     with pytest.raises(BundleBodyError, match="camera 0"):

@@ -171,8 +171,6 @@ def test_a_camera_with_no_scale_is_refused_naming_the_fits_file(fits, tmp_path):
     assert info.value.where == str(path)
 
 
-@pytest.mark.xfail(strict=True, reason="load_clip computes the root translation from the decimated cameras, so the error "
-                   "names the exported frame's index (2) instead of the fits file's frame (6)")  # fmt: skip
 def test_a_camera_with_no_scale_is_named_by_its_frame_in_the_file_when_decimating(fits, tmp_path):
     camera = _arrays(fits)["camera"].copy()
     camera[6, 0] = 0.0

@@ -26,6 +26,10 @@ from bundlebody.motion.types import Y_UP_TO_Z_UP
 from bundlebody.body.anny import ANNY_TO_CAMERA
 
 
+MAX_SETTING_BYTES = 1 << 20
+"""Most bytes of a camera setting file read (AIST++'s hold nine cameras in ~4 kB)."""
+
+
 @dataclass(frozen=True)
 class RealCamera:
     """One calibrated camera (OpenCV convention: ``x_cam = R X_world + t``; world units of the file).
@@ -45,16 +49,37 @@ class RealCamera:
 
 def read_aist_setting(path: Path) -> list[RealCamera]:
     """AIST++ ``setting*.json``: a list of cameras with ``matrix``, ``distortions``, Rodrigues ``rotation``, ``translation`` (cm)."""
+    from bundlebody.io.npz import check_regular_file
+
+    if check_regular_file(path, "camera setting file").st_size > MAX_SETTING_BYTES:
+        raise BundleBodyError(f"larger than the {MAX_SETTING_BYTES:,} bytes a camera setting file may have", where=str(path))
     try:
         cams = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as error:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         raise BundleBodyError(f"not a readable camera setting file ({error})", where=str(path)) from None
+    if not isinstance(cams, list) or not cams:
+        raise BundleBodyError("expected a non-empty list of cameras", where=str(path))
     out = []
     for i, c in enumerate(cams):
         try:
-            R = rotvec_to_rotmat(torch.tensor(c["rotation"], dtype=torch.float64)).numpy()
-            out.append(RealCamera(str(c["name"]), tuple(c["size"]), np.asarray(c["matrix"], float),
-                                  (float(c["distortions"][0]), float(c["distortions"][1])), R, np.asarray(c["translation"], float)))  # fmt: skip
+            fields = {"rotation": np.asarray(c["rotation"], float), "translation": np.asarray(c["translation"], float),
+                      "matrix": np.asarray(c["matrix"], float), "size": np.asarray(c["size"], float),
+                      "distortions": np.asarray(c["distortions"], float).reshape(-1)}  # fmt: skip
+            shapes = {"rotation": (3,), "translation": (3,), "matrix": (3, 3), "size": (2,)}
+            for key, shape in shapes.items():
+                if fields[key].shape != shape:
+                    raise ValueError(f"{key!r} must have shape {shape}, got {fields[key].shape}")
+            if fields["distortions"].size < 2:
+                raise ValueError(f"'distortions' needs at least k1, k2, got {fields['distortions'].size} values")
+            for key, value in fields.items():
+                if not np.isfinite(value).all():
+                    raise ValueError(f"{key!r} has non-finite values")
+            if (fields["size"] <= 0).any() or (fields["size"] != np.round(fields["size"])).any():
+                raise ValueError(f"'size' must be two whole positive numbers, got {fields['size'].tolist()}")
+            R = rotvec_to_rotmat(torch.from_numpy(fields["rotation"])).numpy()
+            size = (int(fields["size"][0]), int(fields["size"][1]))
+            out.append(RealCamera(str(c["name"]), size, fields["matrix"], (float(fields["distortions"][0]), float(fields["distortions"][1])),
+                                  R, fields["translation"]))  # fmt: skip
         except (KeyError, IndexError, TypeError, ValueError) as error:
             raise BundleBodyError(f"camera {i}: missing or bad field ({error})", where=str(path)) from None
     return out

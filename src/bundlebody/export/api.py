@@ -148,7 +148,7 @@ def load_clip(path: str | Path, decimate: int = 1, focal: float | None = None) -
     if not (math.isfinite(f) and f > 0):
         raise BundleBodyError(f"the focal length must be a positive number of pixels, got {focal}", where="--focal")
     try:
-        translation = root_translation(out["camera"], image_size, f)
+        translation = root_translation(out["camera"], image_size, f, frame_numbers=frames)
     except BundleBodyError as error:
         raise BundleBodyError(str(error), where=where) from None
     return Clip(

@@ -72,11 +72,12 @@ def field_of_view_deg(focal: float, side_px: float) -> float:
     return math.degrees(2.0 * math.atan(0.5 * float(side_px) / float(focal)))
 
 
-def root_translation(camera: np.ndarray, image_size, focal: float | None = None) -> np.ndarray:
+def root_translation(camera: np.ndarray, image_size, focal: float | None = None, frame_numbers=None) -> np.ndarray:
     """``camera (T, 3)`` ``[s px/m, tx px, ty px]`` -> ``(T, 3)`` root translation, camera frame, metres.
 
     ``image_size`` is ``(W, H)`` px; ``focal`` px (default ``default_focal(image_size)``). Raises
-    BundleBodyError for a non-positive or non-finite focal length or camera scale (naming the frame).
+    BundleBodyError for a non-positive or non-finite focal length or camera scale, naming the frame: its row, or
+    ``frame_numbers[row]`` when given (the file's frame of a decimated row).
     """
     camera = np.asarray(camera, dtype=np.float64)
     if camera.ndim != 2 or camera.shape[1] != 3:
@@ -87,9 +88,10 @@ def root_translation(camera: np.ndarray, image_size, focal: float | None = None)
     s = camera[:, 0]
     bad = ~(np.isfinite(camera).all(1) & (s > 0))
     if bad.any():
-        frame = int(np.flatnonzero(bad)[0])
+        row = int(np.flatnonzero(bad)[0])
+        frame = row if frame_numbers is None else int(np.asarray(frame_numbers)[row])
         raise BundleBodyError(
-            f"frame {frame}: camera {camera[frame].tolist()} has no positive finite scale, so no depth", where="camera"
+            f"frame {frame}: camera {camera[row].tolist()} has no positive finite scale, so no depth", where="camera"
         )
     cx, cy = 0.5 * float(image_size[0]), 0.5 * float(image_size[1])
     z = f / s
