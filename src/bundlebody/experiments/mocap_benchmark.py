@@ -9,8 +9,8 @@ Ground truth is the **raw** motion: errors are on the 12 limb joints of the fitt
 the source's own std17 joints (aligned on the hips' midpoint; PA-MPJPE per frame with scale), the fitted body's
 std17 placed by the source's learned joint convention (``motion.conventions``, fitted on training sequences
 only; the model's bone heads for a source without one); ``floor_*``: the retargeted truth scored the same way,
-the part of every error that is the skeletons' difference. So the retargeting residual stays visible, also on
-all COCO-17 keypoints against the retargeted body (``*_vs_retargeted``).
+the part of every error that is the skeletons' difference. And, so the retargeting residual stays visible, all
+COCO-17 keypoints are also scored against the retargeted body (``*_vs_retargeted``).
 """
 
 from __future__ import annotations
