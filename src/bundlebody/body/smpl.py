@@ -410,7 +410,7 @@ def load_smpl_arrays(path: str | Path) -> dict[str, Any]:
         ) from error
     if not isinstance(raw, Mapping):
         raise BundleBodyError(
-            f"not an SMPL model file: it holds a {type(raw).__name__}, not a dict of arrays", where=where
+            f"not an SMPL model file: it holds a value of type {type(raw).__name__}, not a dict of arrays", where=where
         )
     arrays: dict[str, Any] = {}
     for key, value in raw.items():
