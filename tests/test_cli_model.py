@@ -142,7 +142,7 @@ def _hostile_sources(folder: Path, arrays: dict) -> dict[str, tuple[Path, str]]:
     sources = {
         "os_system": ({**base, "v_template": _Call(os.system, (f"touch {marker}",))}, "'v_template' cannot be read"),
         "eval": ({**base, "weights": _Call(eval, (f"open({str(marker)!r}, 'w')",))}, "'weights' cannot be read"),
-        "a_list": ([base["v_template"], base["f"]], "holds a list, not a dict of arrays"),
+        "a_list": ([base["v_template"], base["f"]], "holds a value of type list, not a dict of arrays"),
         "a_number": (42, "not a dict of arrays"),
         "not_smpl": ({"vertices": base["v_template"], "faces": base["f"]}, "missing key 'v_template'"),
         "bad_shape": ({**base, "weights": base["weights"][:, :5]}, "key 'weights' has shape"),
