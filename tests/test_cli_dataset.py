@@ -103,8 +103,6 @@ def test_a_missing_input_is_named(junk_inputs, tmp_path):
                     f"{missing}: no such file or folder")  # fmt: skip
 
 
-@pytest.mark.xfail(strict=True, reason="engine.build calls store.prepare(out) before plan()/discover(): a missing input "
-                   "is refused only after the dataset folder (and its results/ folder) has been created")
 def test_a_missing_input_leaves_no_dataset_folder_behind(tmp_path):
     out = tmp_path / "D"
     result = runner.invoke(app, ["dataset", "build", str(tmp_path / "nowhere.mp4"), "--out", str(out), "--quiet"])
@@ -112,9 +110,6 @@ def test_a_missing_input_leaves_no_dataset_folder_behind(tmp_path):
     assert not out.exists()
 
 
-@pytest.mark.xfail(strict=True, reason="cli_dataset.build never checks --focal: any text is stored in BuildSettings and "
-                   "only job.run_clip's resolve_focal rejects it, once per clip inside the Ray workers (with no clip to "
-                   "fit the build even succeeds); `bundlebody fit` refuses it as a one-line '--focal' error")
 def test_a_bad_focal_is_refused_before_any_work(tmp_path):
     empty = tmp_path / "no_inputs"
     empty.mkdir()

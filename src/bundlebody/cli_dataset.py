@@ -41,7 +41,7 @@ def build(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Fit every person of every input on Ray, select by E_norm and the inlier test, write Parquet tables."""
-    from bundlebody.config import SolverConfig, load_settings, preset
+    from bundlebody.config import fit_settings
     from bundlebody.dataset.engine import build as run_build
     from bundlebody.dataset.job import BuildSettings
     from bundlebody.dataset.selection import DEFAULT_ENORM_THRESHOLD, SelectionRule
@@ -75,9 +75,14 @@ def build(
             rule = SelectionRule(max_people, min_track_frames, DEFAULT_ENORM_THRESHOLD if enorm_threshold is None else enorm_threshold)
         except ValueError as error:
             raise BundleBodyError(str(error), where="selection") from None
-        weights, solver = preset(preset_name), SolverConfig()
-        if config is not None:
-            weights, solver = load_settings(config, weights, solver)
+        if focal is not None:
+            from bundlebody.camera import resolve_focal
+
+            try:
+                resolve_focal(focal, (1.0, 1.0))  # the option's form; "auto" is resolved per clip, from its size
+            except ValueError as error:
+                raise BundleBodyError(str(error), where="--focal") from None
+        weights, solver = fit_settings(preset_name, None, config)
         settings = BuildSettings(preset=preset_name, weights=weights, solver=solver, focal=focal, backend=backend, max_people=max_people,
                                  clip_seconds=clip_seconds, lifter=str(lifter.resolve()) if lifter else None,
                                  prior=str(prior.resolve()) if prior else None, overlay=overlay,

@@ -213,8 +213,6 @@ def test_malformed_hierarchies_are_refused_naming_the_line(tmp_path):
         _refused(_write(tmp_path, text, f"h{k}.bvh"), line, match, unit="m")
 
 
-@pytest.mark.xfail(strict=True, reason="bvh._Tokens.error names the line of the token after the joint's closing brace "
-                   "(or the file's last line), not the joint's own lines")
 def test_a_joint_without_offset_names_a_line_of_that_joint(tmp_path):
     # Arm (lines 6-12 once its OFFSET line is gone) has no OFFSET; the error names line 13, Hips' closing brace.
     text = _bvh(CHAIN, ["0 0"]).replace("  OFFSET 0 10 0\n", "")
@@ -222,8 +220,6 @@ def test_a_joint_without_offset_names_a_line_of_that_joint(tmp_path):
     assert 6 <= int(msg.split(":")[1]) <= 12, msg
 
 
-@pytest.mark.xfail(strict=True, reason="bvh._Tokens.error falls back to the file's last line (inside MOTION) "
-                   "when the HIERARCHY tokens are used up, instead of the line where MOTION starts")
 def test_a_hierarchy_without_root_names_the_motion_line(tmp_path):
     text = "HIERARCHY\nMOTION\nFrames: 1\nFrame Time: 0.1\n0\n"  # ROOT was expected where MOTION is, line 2
     _refused(_write(tmp_path, text), 2, "HIERARCHY has no ROOT", unit="m")

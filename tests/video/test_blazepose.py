@@ -242,16 +242,12 @@ def test_check_detect_every_refuses_everything_else_naming_where(value):
         check_detect_every(value, where="--detect-every")
 
 
-@pytest.mark.xfail(strict=True, reason="check_detect_every calls int(value) before its range test: int(nan) raises "
-                   "ValueError and int(inf) OverflowError instead of the BundleBodyError naming `where`")
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
 def test_check_detect_every_refuses_nan_and_infinity_naming_where(value):
     with pytest.raises(BundleBodyError, match="^BlazePose detect_every: must be a whole number"):
         check_detect_every(value, where="BlazePose detect_every")
 
 
-@pytest.mark.xfail(strict=True, reason="check_detect_every accepts only Python int/float: a NumPy integer such as "
-                   "np.int64(7) (np.float64 passes, being a float subclass) is refused as not a whole number")
 def test_check_detect_every_accepts_a_numpy_integer():
     assert check_detect_every(np.int64(7)) == 7
 

@@ -128,6 +128,7 @@ def build(
 ) -> store.Compiled:
     """Build (or resume) the dataset ``out`` from ``paths``; returns what was compiled."""
     out = Path(out)
+    discover(paths)  # a missing or mistyped input is refused before OUT is made
     store.prepare(out)
     clips, unreadable = plan(paths, settings)
     state = Progress()

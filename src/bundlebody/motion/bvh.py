@@ -141,7 +141,7 @@ def _parse_hierarchy(tok: _Tokens):
         is_end.append(end)
         channels.append([])
         offsets.append([0.0, 0.0, 0.0])
-        tok.expect("{")
+        opened = tok.expect("{")
         seen_offset = False
         while True:
             word, line = tok.next("OFFSET, CHANNELS, JOINT, End Site or '}'")
@@ -171,7 +171,7 @@ def _parse_hierarchy(tok: _Tokens):
             else:
                 raise tok.error(f"unexpected {word!r} in joint {name!r}", line)
         if not seen_offset:
-            raise tok.error(f"joint {name!r} has no OFFSET")
+            raise tok.error(f"joint {name!r} has no OFFSET", opened)
 
     tok.expect("HIERARCHY")
     while tok.peek() is not None:
@@ -180,8 +180,8 @@ def _parse_hierarchy(tok: _Tokens):
             raise tok.error(f"expected ROOT, got {word!r}", line)
         root, _ = tok.next("root name")
         joint(-1, root, False)
-    if not names:
-        raise tok.error("HIERARCHY has no ROOT")
+    if not names:  # where a ROOT was expected: the MOTION line, or the file's end
+        raise tok.error("HIERARCHY has no ROOT", None if tok.motion_line is None else tok.motion_line + 1)
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise tok.error(f"duplicate joint names {dup}", 1)

@@ -105,7 +105,8 @@ Pose2Sim check is not yet shown to be as good (docs/RESULTS.md, "BlazePose track
 def check_detect_every(value, where: str = "detect_every") -> int:
     """``detect_every`` as an int, or a BundleBodyError naming ``where`` unless it is a whole number from 1 to
     10,000 (the one check for the API, ``fit VIDEO``, ``detect`` and ``dataset build``)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value or not 1 <= value <= 10_000:
+    whole = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if not whole or not math.isfinite(value) or not 1 <= value <= 10_000 or int(value) != value:
         raise BundleBodyError(f"must be a whole number from 1 to 10,000, got {value!r}", where=where)
     return int(value)
 
