@@ -1,4 +1,4 @@
-"""Learned keypoint conventions: the fit recovers known offsets, the moved rig keeps exact Jacobians, files are checked."""
+"""Learned keypoint conventions (body/conventions.py): the fit recovers known offsets, the moved rig keeps exact Jacobians."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ from bundlebody.body.conventions import KeypointConvention, apply_convention, co
 from bundlebody.body.model import STD17_FLIP
 from bundlebody.body.rig import pose_rig, rig_jacobians, rig_keypoints
 from bundlebody.errors import BundleBodyError
-from bundlebody.motion.conventions import load_conventions, save_conventions, shipped_conventions
 
 
 @pytest.fixture(scope="module")
@@ -86,41 +85,3 @@ def test_a_convention_for_another_rig_is_refused(rig):
         KeypointConvention("x", "std17", bones, np.full((17, 2, 3), np.nan))
     with pytest.raises(BundleBodyError, match="permutation"):
         fit_convention("x", "std17", bones, [], (0,) * 17)
-
-
-def test_files_round_trip_and_hostile_files_are_refused(rig, tmp_path):
-    bones = convention_bones(rig)
-    conventions = {n: KeypointConvention(n, "std17", bones, _symmetric_offsets(bones, i), 10 + i) for i, n in enumerate(("a", "b"))}
-    path = tmp_path / "c.npz"
-    save_conventions(path, conventions, "made by a test")
-    back = load_conventions(path)
-    assert sorted(back) == ["a", "b"] and back["b"].frames == 11 and path.with_suffix(".txt").read_text() == "made by a test\n"
-    np.testing.assert_array_equal(back["a"].offsets, conventions["a"].offsets)
-    good = dict(np.load(path))
-    for key, value, message in (
-        ("offsets", good["offsets"] * 100, "under 1 m"),
-        ("offsets", good["offsets"][:, :3], "inconsistent shapes"),
-        ("bones", good["bones"] - 5, "whole numbers"),
-        ("names", np.array([1.0, 2.0]), "must hold text"),
-        ("offsets", np.array(["x"]), "must hold numbers"),
-    ):
-        bad = tmp_path / f"bad_{key}.npz"
-        np.savez(bad, **{**good, key: value})
-        with pytest.raises(BundleBodyError, match=message) as error:
-            load_conventions(bad)
-        assert str(bad) in str(error.value)
-    pickled = tmp_path / "pickled.npz"
-    np.savez(pickled, **{**good, "names": np.array([object(), object()], dtype=object)})
-    with pytest.raises(BundleBodyError, match=str(pickled)):
-        load_conventions(pickled)
-    (tmp_path / "text.npz").write_text("not a zip")
-    with pytest.raises(BundleBodyError, match="text.npz"):
-        load_conventions(tmp_path / "text.npz")
-
-
-def test_shipped_conventions_fit_anny(anny64, rig):
-    shipped = shipped_conventions()
-    assert {"cmu_convseq2seq", "cmu_bvh11", "hdm05"} <= set(shipped) and "aistpp" not in shipped
-    for convention in shipped.values():
-        assert np.array_equal(convention.bones, convention_bones(rig)) and convention.frames > 0
-        apply_convention(rig, convention)  # fits this rig
