@@ -495,7 +495,12 @@ def test_npz_errors(tmp_path: Path) -> None:
     np.savez(mismatch, joints3d=np.zeros((F, 2, 3)), fps=30.0, glitch_mask=np.zeros(F + 1, bool))
     _raises_at(lambda: read_npz(mismatch), mismatch, match="glitch_mask")
     assert zipfile.is_zipfile(good)
-    _raises_at(lambda: read_npz(tmp_path / "absent.npz"), tmp_path / "absent.npz", match="no such file")
+    _raises_at(lambda: read_npz(tmp_path / "absent.npz"), tmp_path / "absent.npz", match="motion file not found")
+    import os
+
+    fifo = tmp_path / "pipe.npz"
+    os.mkfifo(fifo)
+    _raises_at(lambda: read_npz(fifo), fifo, match="is a FIFO")
 
 
 def test_read_motion_dispatch(tmp_path: Path) -> None:

@@ -97,9 +97,8 @@ def read_npz(path: str | Path, *, max_frames: int | None = None) -> Motion:
     """
     path = Path(path)
     where = str(path)
-    if not path.is_file():
-        raise BundleBodyError("no such file", where=where)
-    # A user's file: sizes checked before anything is inflated (io.npz), no pickles.
+    # A user's file: regular files only (a FIFO or a device is named as such), sizes checked before anything is
+    # inflated (io.npz), no pickles.
     arrays = read_safely(path, (), every_member=True, max_member_bytes=MAX_MEMBER_BYTES, max_total_bytes=MAX_FILE_BYTES,
                          what="motion file")  # fmt: skip
     for key in ("joints3d", "fps"):
