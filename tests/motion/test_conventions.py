@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from bundlebody.body.conventions import KeypointConvention, apply_convention, convention_bones
-from bundlebody.body.model import STD17_FLIP
 from bundlebody.errors import BundleBodyError
 from bundlebody.motion.conventions import convention_for, load_conventions, save_conventions, shipped_conventions, source_of
 
@@ -18,20 +17,16 @@ def rig(anny64):
     return anny64.keypoint_rig(torch.full((anny64.shape_dim,), 0.3, dtype=torch.float64), "std17").to(torch.float64)
 
 
-def _symmetric_offsets(bones: np.ndarray, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    offsets = rng.normal(scale=0.03, size=(bones.shape[0], 2, 3))
-    mirror = np.diag([-1.0, 1.0, 1.0])
-    for k, partner in enumerate(STD17_FLIP):
-        if partner < k:
-            offsets[k] = offsets[partner] @ mirror.T
+def _offsets(bones: np.ndarray, seed: int) -> np.ndarray:
+    """Any offsets a file may hold (none on a missing parent bone)."""
+    offsets = np.random.default_rng(seed).normal(scale=0.03, size=(bones.shape[0], 2, 3))
     offsets[bones < 0] = 0.0
     return offsets
 
 
 def test_files_round_trip_and_hostile_files_are_refused(rig, tmp_path):
     bones = convention_bones(rig)
-    conventions = {n: KeypointConvention(n, "std17", bones, _symmetric_offsets(bones, i), 10 + i) for i, n in enumerate(("a", "b"))}
+    conventions = {n: KeypointConvention(n, "std17", bones, _offsets(bones, i), 10 + i) for i, n in enumerate(("a", "b"))}
     path = tmp_path / "c.npz"
     save_conventions(path, conventions, "made by a test")
     back = load_conventions(path)
