@@ -100,10 +100,12 @@ def build(
             bar.n = state.done + state.skipped + (state.failed if state.done == 0 else 0)
             bar.set_postfix_str(f"done {state.done}, failed {state.failed}, skipped {state.skipped}, {state.frames_per_second:.1f} frames/s")
 
-        compiled = run_build(list(inputs), out, settings, rule, workers=workers, address=address, keep_rejected=keep_rejected,
-                             retry_failed=retry_failed, progress=progress)  # fmt: skip
-        if bar is not None:
-            bar.close()
+        try:
+            compiled = run_build(list(inputs), out, settings, rule, workers=workers, address=address, keep_rejected=keep_rejected,
+                                 retry_failed=retry_failed, progress=progress)  # fmt: skip
+        finally:  # the bar ends before any error line, not after it
+            if bar is not None:
+                bar.close()
     except BundleBodyError as error:
         _fail(error)
     counts = compiled.summary["counts"]
