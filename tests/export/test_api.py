@@ -5,19 +5,24 @@ thinned, frame numbers, times, fps) and its refusals naming the file and key, an
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from bundlebody.config import PRESETS
-from bundlebody.errors import BundleBodyError
-from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence
-from bundlebody.export.api import FORMATS, default_output, export_fits, load_clip, smpl_output_for
-from bundlebody.export.root_motion import root_translation
-from bundlebody.fitting import fit_keypoints
-from bundlebody.io.fits import write_fit
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from npz_files import npz_arrays, rewrite_npz  # noqa: E402
+
+from bundlebody.config import PRESETS  # noqa: E402
+from bundlebody.errors import BundleBodyError  # noqa: E402
+from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence  # noqa: E402
+from bundlebody.export.api import FORMATS, default_output, export_fits, load_clip, smpl_output_for  # noqa: E402
+from bundlebody.export.root_motion import root_translation  # noqa: E402
+from bundlebody.fitting import fit_keypoints  # noqa: E402
+from bundlebody.io.fits import write_fit  # noqa: E402
 
 T_FRAMES = 7
 FPS = 25.0
@@ -32,22 +37,6 @@ def fits(tmp_path_factory, anny32) -> Path:
     fit = fit_keypoints(anny32, keypoints, clip.image_size, PRESETS["h36m"], "none", init=clip.init)
     npz, _ = write_fit(tmp_path_factory.mktemp("fit"), fit, anny32, fps=FPS)
     return npz
-
-
-def _arrays(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
-def _rewrite(src: Path, dst: Path, **changes) -> Path:
-    data = _arrays(src)
-    for key, value in changes.items():
-        if value is None:
-            data.pop(key)
-        else:
-            data[key] = value
-    np.savez(dst, **data)
-    return dst
 
 
 # ------------------------------------------------------------------------------------------ output names
@@ -80,7 +69,7 @@ def test_every_format_has_a_default_output_with_its_own_suffix():
 
 
 def test_decimate_thins_per_frame_arrays_only_and_keeps_the_timing(fits):
-    raw = _arrays(fits)
+    raw = npz_arrays(fits)
     clip = load_clip(fits, decimate=3)
     assert clip.frame_index.tolist() == [0, 3, 6] and clip.frames == 3 and clip.decimate == 3
     assert clip.fps == pytest.approx(FPS / 3) and not clip.fps_assumed
@@ -102,7 +91,7 @@ def test_decimate_by_more_than_the_frames_keeps_frame_zero(fits):
 
 
 def test_a_late_track_keeps_its_first_frame_and_numpy_integers_decimate(fits, tmp_path):
-    late = _rewrite(fits, tmp_path / "late.npz", first_frame=np.array(120))
+    late = rewrite_npz(fits, tmp_path / "late.npz", first_frame=np.array(120))
     clip = load_clip(late, decimate=np.int64(2))
     assert clip.first_frame == 120 and clip.frame_index.tolist() == [0, 2, 4, 6]
 
@@ -117,7 +106,7 @@ def test_decimate_must_be_a_whole_number_of_at_least_one(fits, bad):
 
 
 def test_inconsistent_shapes_are_refused_naming_file_and_key(fits, tmp_path):
-    raw = _arrays(fits)
+    raw = npz_arrays(fits)
     cases = {
         "flat_pose": ({"pose": raw["pose"].reshape(T_FRAMES, -1)}, r"key 'pose' must be \(T, B, 3\)"),
         "short_camera": ({"camera": raw["camera"][:-1]}, rf"key 'camera' has shape \({T_FRAMES - 1}, 3\), expected \({T_FRAMES}, 3\)"),
@@ -126,31 +115,31 @@ def test_inconsistent_shapes_are_refused_naming_file_and_key(fits, tmp_path):
         "image": ({"image_size": np.array([640.0, 480.0, 1.0])}, r"key 'image_size' has shape \(3,\), expected \(2,\)"),
     }
     for name, (changes, match) in cases.items():
-        path = _rewrite(fits, tmp_path / f"{name}.npz", **changes)
+        path = rewrite_npz(fits, tmp_path / f"{name}.npz", **changes)
         with pytest.raises(BundleBodyError, match=rf"{name}\.npz: {match}"):
             load_clip(path)
 
 
 def test_non_finite_values_name_the_key_and_the_first_bad_frame(fits, tmp_path):
-    raw = _arrays(fits)
+    raw = npz_arrays(fits)
     pose = raw["pose"].copy()
     pose[5, 2, 1] = np.inf
     with pytest.raises(BundleBodyError, match=r"pose_inf\.npz: key 'pose' holds non-finite values \(first at index 5\)"):
-        load_clip(_rewrite(fits, tmp_path / "pose_inf.npz", pose=pose))
+        load_clip(rewrite_npz(fits, tmp_path / "pose_inf.npz", pose=pose))
     keypoints = raw["keypoints3d"].copy()
     keypoints[2, 16, 0] = np.nan
     keypoints[4, 0, 0] = np.nan
     with pytest.raises(BundleBodyError, match=r"key 'keypoints3d' holds non-finite values \(first at index 2\)"):
-        load_clip(_rewrite(fits, tmp_path / "kp_nan.npz", keypoints3d=keypoints))
+        load_clip(rewrite_npz(fits, tmp_path / "kp_nan.npz", keypoints3d=keypoints))
     shape = raw["shape"].copy()
     shape[-1] = np.nan
     with pytest.raises(BundleBodyError, match=rf"key 'shape' holds non-finite values \(first at index {shape.size - 1}\)"):
-        load_clip(_rewrite(fits, tmp_path / "shape_nan.npz", shape=shape))
+        load_clip(rewrite_npz(fits, tmp_path / "shape_nan.npz", shape=shape))
 
 
 @pytest.mark.parametrize("size", [[0.0, 480.0], [640.0, -1.0], [np.nan, 480.0], [np.inf, 480.0]])
 def test_image_size_must_be_two_positive_finite_sizes(fits, tmp_path, size):
-    path = _rewrite(fits, tmp_path / "size.npz", image_size=np.array(size))
+    path = rewrite_npz(fits, tmp_path / "size.npz", image_size=np.array(size))
     with pytest.raises(BundleBodyError, match=r"size\.npz: key 'image_size' must be two positive sizes in px"):
         load_clip(path)
 
@@ -162,26 +151,26 @@ def test_a_bad_focal_length_names_the_option(fits, focal):
 
 
 def test_a_camera_with_no_scale_is_refused_naming_the_fits_file(fits, tmp_path):
-    raw = _arrays(fits)
+    raw = npz_arrays(fits)
     camera = raw["camera"].copy()
     camera[3, 0] = 0.0  # a zero weak-perspective scale: no depth for the root
-    path = _rewrite(fits, tmp_path / "flat.npz", camera=camera)
+    path = rewrite_npz(fits, tmp_path / "flat.npz", camera=camera)
     with pytest.raises(BundleBodyError, match=r"flat\.npz: camera: frame 3: camera .* has no positive finite scale") as info:
         load_clip(path)
     assert info.value.where == str(path)
 
 
 def test_a_camera_with_no_scale_is_named_by_its_frame_in_the_file_when_decimating(fits, tmp_path):
-    camera = _arrays(fits)["camera"].copy()
+    camera = npz_arrays(fits)["camera"].copy()
     camera[6, 0] = 0.0
-    path = _rewrite(fits, tmp_path / "flat6.npz", camera=camera)
+    path = rewrite_npz(fits, tmp_path / "flat6.npz", camera=camera)
     with pytest.raises(BundleBodyError, match=r"flat6\.npz: camera: frame 6:"):
         load_clip(path, decimate=3)
 
 
 def test_an_unknown_frame_rate_is_assumed_and_said_once(fits, tmp_path):
     for name, fps in (("nan.npz", np.array(np.nan)), ("none.npz", None)):
-        clip = load_clip(_rewrite(fits, tmp_path / name, fps=fps), decimate=2)
+        clip = load_clip(rewrite_npz(fits, tmp_path / name, fps=fps), decimate=2)
         assert clip.fps_assumed and clip.fps == 15.0, name
         assert [n for n in clip.notes if "assumed 30 fps" in n] == [f"{tmp_path / name}: no frame rate in the file, assumed 30 fps"]
         if fps is not None:
@@ -201,7 +190,7 @@ def test_a_folder_as_out_gets_the_default_name_inside_it(fits, tmp_path):
 
 
 def test_no_out_writes_next_to_the_fits_file(fits, tmp_path):
-    copy = _rewrite(fits, tmp_path / "walk.npz")
+    copy = rewrite_npz(fits, tmp_path / "walk.npz")
     result = export_fits(copy, "csv", up="z")
     assert result.paths == [tmp_path / "walk.csv"] and (tmp_path / "walk.csv").is_file()
     assert any("z-up world" in n for n in result.notes)
@@ -233,5 +222,5 @@ def test_npz_of_an_anny_fit_needs_no_body_and_writes_only_the_copy(fits, tmp_pat
     out = tmp_path / "copy.npz"
     result = export_fits(fits, "npz", out, body_for=lambda clip: pytest.fail("an Anny fit has no SMPL-style npz"))
     assert result.paths == [out] and not smpl_output_for(out).exists()
-    back = _arrays(out)
-    np.testing.assert_array_equal(back["pose"], _arrays(fits)["pose"])
+    back = npz_arrays(out)
+    np.testing.assert_array_equal(back["pose"], npz_arrays(fits)["pose"])

@@ -20,6 +20,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from npz_files import rewrite_npz  # noqa: E402
+
 from smpl_synthetic import FACE_IDS, synthetic_arrays, write_npz  # noqa: E402
 
 from bundlebody.body.anny import ANNY_STD17_BONES  # noqa: E402
@@ -391,28 +393,16 @@ def test_smpl_fit_exports_bvh_and_glb(smpl_fits, smpl_body, tmp_path):
 # ------------------------------------------------------------------------------------------- bad inputs
 
 
-def _rewrite(src: Path, dst: Path, **changes) -> Path:
-    with np.load(src, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    for key, value in changes.items():
-        if value is None:
-            data.pop(key)
-        else:
-            data[key] = value
-    np.savez(dst, **data)
-    return dst
-
-
 def test_bad_inputs_name_the_file_and_key(anny_fits, tmp_path):
-    other = _rewrite(anny_fits, tmp_path / "v3.npz", format_version=np.array(3))  # a version from the future
+    other = rewrite_npz(anny_fits, tmp_path / "v3.npz", format_version=np.array(3))  # a version from the future
     with pytest.raises(BundleBodyError, match=r"v3\.npz.*version 3"):
         export_fits(other, "csv", tmp_path / "o.csv")
     for key in ("camera", "image_size", "body_model"):
-        missing = _rewrite(anny_fits, tmp_path / f"no_{key}.npz", **{key: None})
+        missing = rewrite_npz(anny_fits, tmp_path / f"no_{key}.npz", **{key: None})
         with pytest.raises(BundleBodyError, match=rf"no_{key}\.npz.*missing key '{key}'"):
             export_fits(missing, "csv", tmp_path / "o.csv")
     data = read_fits(anny_fits)
-    empty = _rewrite(
+    empty = rewrite_npz(
         anny_fits, tmp_path / "empty.npz",
         pose=data["pose"][:0], camera=data["camera"][:0], keypoints3d=data["keypoints3d"][:0],
     )  # fmt: skip
@@ -429,7 +419,7 @@ def test_bad_inputs_name_the_file_and_key(anny_fits, tmp_path):
     nan = data["camera"].copy()
     nan[3, 0] = np.nan
     with pytest.raises(BundleBodyError, match=r"'camera'.*index 3"):
-        export_fits(_rewrite(anny_fits, tmp_path / "nan.npz", camera=nan), "csv", tmp_path / "o.csv")
+        export_fits(rewrite_npz(anny_fits, tmp_path / "nan.npz", camera=nan), "csv", tmp_path / "o.csv")
     assert not list(tmp_path.glob("o.*")) and not list(tmp_path.glob(".*.tmp"))
 
 
@@ -445,7 +435,7 @@ def test_cli_export(anny_fits, tmp_path):
     assert f"wrote {out}" in ok.output and read_bvh(out, unit="cm").num_frames == T_FRAMES
     bad = runner.invoke(app, ["export", str(anny_fits), "--format", "smpl", "--out", str(tmp_path / "s.npz")])
     assert bad.exit_code == 2 and "'anny'" in bad.output
-    v2 = _rewrite(anny_fits, tmp_path / "v2.npz", format_version=np.array(7))
+    v2 = rewrite_npz(anny_fits, tmp_path / "v2.npz", format_version=np.array(7))
     bad = runner.invoke(app, ["export", str(v2), "--format", "csv"])
     assert bad.exit_code == 2 and "version 7" in bad.output
 

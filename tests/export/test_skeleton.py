@@ -20,6 +20,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from npz_files import rewrite_npz  # noqa: E402
 from smpl_synthetic import FACE_IDS, synthetic_arrays, write_npz  # noqa: E402
 
 from bundlebody.config import PRESETS  # noqa: E402
@@ -65,14 +66,6 @@ def smplh_body(tmp_path_factory):
 @pytest.fixture(scope="module")
 def smplh_fits(tmp_path_factory, smplh_body) -> Path:
     return _fits(smplh_body, tmp_path_factory.mktemp("smplh_fit"), 3, seed=5)
-
-
-def _rewrite(src: Path, dst: Path, **changes) -> Path:
-    with np.load(src, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    data.update(changes)
-    np.savez(dst, **data)
-    return dst
 
 
 def _world_rotations(skel: SkeletonMotion) -> np.ndarray:
@@ -133,7 +126,7 @@ def test_local_rotations_and_offsets_chain_to_the_posed_heads(request, model, up
 
 def test_zero_pose_is_the_rest_skeleton_carried_by_the_root(anny32, anny_fits, tmp_path):
     clip = load_clip(anny_fits)
-    still = load_clip(_rewrite(anny_fits, tmp_path / "still.npz", pose=np.zeros_like(clip.pose)))
+    still = load_clip(rewrite_npz(anny_fits, tmp_path / "still.npz", pose=np.zeros_like(clip.pose)))
     skel = skeleton_motion(still, anny32, "y")
     np.testing.assert_allclose(skel.local_rotations, np.broadcast_to(np.eye(3), skel.local_rotations.shape), atol=1e-12)
     np.testing.assert_allclose(skel.heads, skel.root_positions[:, None] + skel.rest_heads[None], atol=1e-9)
@@ -289,11 +282,11 @@ def test_check_body_refuses_another_models_fit(anny32, smplh_body, anny_fits, sm
         skeleton_motion(load_clip(smplh_fits), anny32)
     renamed = list(anny32.optimised_bones)
     renamed[5] = "spine99"
-    bad = _rewrite(anny_fits, tmp_path / "renamed.npz", bone_names=np.array(renamed))
+    bad = rewrite_npz(anny_fits, tmp_path / "renamed.npz", bone_names=np.array(renamed))
     with pytest.raises(BundleBodyError, match="do not match") as info:
         check_body(load_clip(bad), anny32)
     assert str(bad) in str(info.value)
-    short = _rewrite(anny_fits, tmp_path / "short.npz", shape=clip.shape[:-1])
+    short = rewrite_npz(anny_fits, tmp_path / "short.npz", shape=clip.shape[:-1])
     S = anny32.shape_dim
     with pytest.raises(BundleBodyError, match=rf"the fit's shape has {S - 1} parameters, the body model 'anny' has {S}") as info:
         check_body(load_clip(short), anny32)

@@ -31,6 +31,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import fuzz_inputs as fz
+from npz_files import npz_arrays
 from bundlebody.config import PRESETS, SolverConfig, load_settings
 from bundlebody.errors import BundleBodyError
 from bundlebody.io.keypoints import (
@@ -96,11 +97,6 @@ def _sequence() -> KeypointSequence:
     return KeypointSequence.from_frames(frames, image_size=(640, 480), fps=30.0)
 
 
-def _npz_arrays(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
 @pytest.fixture(scope="module")
 def seeds(tmp_path_factory):
     """Valid files of each npz format, as arrays (the mutators start from these)."""
@@ -112,9 +108,9 @@ def seeds(tmp_path_factory):
     mix = GaussianMixture(torch.log(torch.tensor([0.3, 0.7], dtype=torch.float64)), torch.randn(G, D, generator=g, dtype=torch.float64),
                           L.expand(G, D, D).clone(), bones=("b0", "b1"), provenance="fuzz seed")  # fmt: skip
     save_gaussian_mixture(mix, folder / "p.npz")
-    return {"keypoints": _npz_arrays(folder / "k.npz"), "prior": _npz_arrays(folder / "p.npz"),
-            "conventions": _npz_arrays(Path(str(resources.files("bundlebody").joinpath("data", CONVENTION_FILES[0])))),
-            "motion": _npz_arrays(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mocap" / "npz" / "cmu_convseq2seq"
+    return {"keypoints": npz_arrays(folder / "k.npz"), "prior": npz_arrays(folder / "p.npz"),
+            "conventions": npz_arrays(Path(str(resources.files("bundlebody").joinpath("data", CONVENTION_FILES[0])))),
+            "motion": npz_arrays(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mocap" / "npz" / "cmu_convseq2seq"
                                   / "test_walking_10.npz")}  # fmt: skip
 
 
@@ -130,7 +126,7 @@ def fits_seed(tmp_path_factory, anny32):
     keypoints = torch.cat([clip.keypoints_2d, clip.confidences[..., None]], -1)
     fit = fit_keypoints(anny32, keypoints, clip.image_size, PRESETS["h36m"], "none", init=clip.init, preset="h36m")
     npz, _ = write_fit(tmp_path_factory.mktemp("fits") / "run", fit, anny32, fps=25.0)
-    return _npz_arrays(npz)
+    return npz_arrays(npz)
 
 
 # ------------------------------------------------------------------------------------------ the readers

@@ -10,6 +10,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from npz_files import rewrite_npz
 from synthetic_people import person
 
 from bundlebody.cli import app
@@ -35,16 +36,7 @@ def fits_path(small_fit, anny32, tmp_path):
 
 
 def _rewrite(path, **changes):
-    with np.load(path) as z:
-        data = {k: z[k] for k in z.files}
-    for key, value in changes.items():
-        if value is None:
-            data.pop(key, None)
-        else:
-            data[key] = value
-    out = path.with_name("changed.npz")
-    np.savez(out, **data)
-    return out
+    return rewrite_npz(path, path.with_name("changed.npz"), **changes)
 
 
 def test_version_2_marks_observed_frames_and_first_frame(fits_path):

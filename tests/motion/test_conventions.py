@@ -62,7 +62,7 @@ def test_shipped_conventions_fit_anny(anny64, rig):
         apply_convention(rig, convention)  # fits this rig
 
 
-def test_a_sources_convention_is_found_by_its_folder(anny64):
+def test_a_sources_convention_is_found_by_its_folder(rig):
     assert source_of("../shared/data/mocap/npz/hdm05/HDM_dg_x.npz") == "hdm05"
-    assert convention_for(anny64, "hdm05") is shipped_conventions()["hdm05"]
-    assert convention_for(anny64, "aistpp") is None and convention_for(anny64, "no_such_source") is None
+    assert convention_for(rig, "hdm05") is shipped_conventions()["hdm05"]
+    assert convention_for(rig, "aistpp") is None and convention_for(rig, "no_such_source") is None

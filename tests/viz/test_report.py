@@ -20,6 +20,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from npz_files import npz_arrays, rewrite_npz  # noqa: E402
+
 from smpl_synthetic import FACE_IDS, synthetic_arrays, write_npz  # noqa: E402
 
 from bundlebody.config import PRESETS  # noqa: E402
@@ -59,23 +61,6 @@ def fits_b(tmp_path_factory, body) -> Path:
     return _fit(body, tmp_path_factory.mktemp("runs") / "jump", seed=2)
 
 
-def _load(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path) as z:
-        return {k: z[k] for k in z.files}
-
-
-def _rewrite(src: Path, dst: Path, **changes) -> Path:
-    data = _load(src)
-    for key, value in changes.items():
-        if value is None:
-            data.pop(key, None)
-        else:
-            data[key] = value
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(dst, **data)
-    return dst
-
-
 def _facts(section: str) -> dict[str, str]:
     table = re.search(r'<table class="facts">(.*?)</table>', section, re.S).group(1)
     return {html.unescape(k): html.unescape(v) for k, v in re.findall(r"<tr><th>(.*?)</th><td>(.*?)</td></tr>", table)}
@@ -109,7 +94,7 @@ def test_overlay_frames_are_first_thirds_last_and_the_worst(T, e_r, expected):
 
 def test_find_fits_keeps_the_order_given_and_searches_a_hidden_folder_named_explicitly(fits_a, fits_b, tmp_path):
     hidden = tmp_path / ".runs"
-    inside = _rewrite(fits_a, hidden / "x" / "fits.npz")
+    inside = rewrite_npz(fits_a, hidden / "x" / "fits.npz")
     assert report_mod.find_fits([fits_b, hidden, str(fits_a)]) == [fits_b, inside, fits_a]
     with pytest.raises(BundleBodyError, match="no fits file or folder given"):
         report_mod.find_fits([])
@@ -139,7 +124,7 @@ def test_a_folder_as_out_gets_report_html_inside_and_the_title_is_escaped(fits_a
 
 
 def test_section_numbers_agree_with_the_fits_file(fits_a):
-    data = _load(fits_a)
+    data = npz_arrays(fits_a)
     section, row = report_mod.fit_section(fits_a, "fit-1")
     facts = _facts(section)
     assert facts["file"] == str(fits_a) and facts["frames"] == str(T_FRAMES)
@@ -169,7 +154,7 @@ def test_section_numbers_agree_with_the_fits_file(fits_a):
 def test_a_video_track_counts_its_detected_frames_and_numbers_frames_from_its_start(fits_a, tmp_path):
     observed = np.ones(T_FRAMES, bool)
     observed[[1, 4]] = False
-    track = _rewrite(fits_a, tmp_path / "track.npz", first_frame=np.array(100), observed=observed)
+    track = rewrite_npz(fits_a, tmp_path / "track.npz", first_frame=np.array(100), observed=observed)
     section, row = report_mod.fit_section(track, "fit-1")
     facts = _facts(section)
     assert facts["frames"] == f"{T_FRAMES - 2} with a detection, of {T_FRAMES} in the span"
@@ -186,7 +171,7 @@ def test_index_table_lists_every_fit_with_its_own_numbers(fits_a, fits_b, tmp_pa
     assert [(r[0], html.unescape(r[1])) for r in rows] == [("fit-1", "walk/fits.npz"), ("fit-2", "jump/fits.npz")]
     for (_, _, frames, e_norm), path in zip(rows, (fits_a, fits_b)):
         assert int(frames) == T_FRAMES
-        assert float(e_norm) == pytest.approx(float(_load(path)["E_norm"]), rel=1e-5)
+        assert float(e_norm) == pytest.approx(float(npz_arrays(path)["E_norm"]), rel=1e-5)
     for path in (fits_a, fits_b):
         assert html.escape(str(path)) in text
     assert text.count("<section ") == 2 and '<section id="fit-1">' in text and '<section id="fit-2">' in text
@@ -209,7 +194,7 @@ def test_index_table_lists_every_fit_with_its_own_numbers(fits_a, fits_b, tmp_pa
     ],
 )
 def test_a_bad_fits_file_is_named_with_its_key_and_nothing_is_written(fits_a, tmp_path, change, message):
-    bad = _rewrite(fits_a, tmp_path / "bad.npz", **change)
+    bad = rewrite_npz(fits_a, tmp_path / "bad.npz", **change)
     out = tmp_path / "r.html"
     out.write_text("old report")
     with pytest.raises(BundleBodyError, match=r"bad\.npz.*" + message):
@@ -219,7 +204,7 @@ def test_a_bad_fits_file_is_named_with_its_key_and_nothing_is_written(fits_a, tm
 
 
 def test_an_empty_track_is_refused(fits_a, tmp_path):
-    data = _load(fits_a)
+    data = npz_arrays(fits_a)
     empty = {k: (v[:0] if v.ndim and v.shape[0] == T_FRAMES and k not in ("image_size",) else v) for k, v in data.items()}
     path = tmp_path / "empty.npz"
     np.savez(path, **empty)

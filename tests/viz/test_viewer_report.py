@@ -12,6 +12,7 @@ import base64
 import io
 import json
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,14 +20,18 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from bundlebody.cli import app
-from bundlebody.config import PRESETS
-from bundlebody.errors import BundleBodyError
-from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence
-from bundlebody.fitting import fit_keypoints
-from bundlebody.io.fits import write_fit
-from bundlebody.viz import report as report_mod
-from bundlebody.viz import viewer as viewer_mod
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from npz_files import rewrite_npz  # noqa: E402
+
+from bundlebody.cli import app  # noqa: E402
+from bundlebody.config import PRESETS  # noqa: E402
+from bundlebody.errors import BundleBodyError  # noqa: E402
+from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence  # noqa: E402
+from bundlebody.fitting import fit_keypoints  # noqa: E402
+from bundlebody.io.fits import write_fit  # noqa: E402
+from bundlebody.viz import report as report_mod  # noqa: E402
+from bundlebody.viz import viewer as viewer_mod  # noqa: E402
 
 runner = CliRunner()
 T_FRAMES = 7
@@ -51,19 +56,6 @@ def fits_a(tmp_path_factory, anny32) -> Path:
 def fits_robust(tmp_path_factory, anny32) -> Path:
     """A fit with the robust (kinetics) settings: tau_R is set, so the report has an inlier count."""
     return _fit_file(anny32, tmp_path_factory.mktemp("robust") / "clip", 5, seed=4, preset="kinetics", fps=None)
-
-
-def _rewrite(src: Path, dst: Path, **changes) -> Path:
-    with np.load(src) as z:
-        data = {k: z[k] for k in z.files}
-    for key, value in changes.items():
-        if value is None:
-            data.pop(key, None)
-        else:
-            data[key] = value
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(dst, **data)
-    return dst
 
 
 def _urls(text: str) -> set[str]:
@@ -122,7 +114,7 @@ def test_viewer_page_is_self_contained_and_carries_the_fit(fits_a, anny32, tmp_p
 
 
 def test_viewer_tracks_colours_mesh_off_video_and_decimation(fits_a, anny32, tmp_path):
-    other = _rewrite(fits_a, tmp_path / "other" / "fits.npz")
+    other = rewrite_npz(fits_a, tmp_path / "other" / "fits.npz")
     result = viewer_mod.write_viewer([fits_a, other, fits_a], tmp_path / "three.html", mesh=False, video="clip.mp4", max_frames=3)
     data = _embedded(result.path.read_text(encoding="utf-8"))
     tracks = data["tracks"]
@@ -147,7 +139,7 @@ def test_viewer_bad_input_is_a_clear_error_and_leaves_the_old_page(fits_a, tmp_p
     out.write_text("old page")
     with pytest.raises(BundleBodyError, match=r"nothing\.npz.*not found"):
         viewer_mod.write_viewer([tmp_path / "nothing.npz"], out, mesh=False)
-    v3 = _rewrite(fits_a, tmp_path / "v3.npz", format_version=np.array(3))  # a version from the future
+    v3 = rewrite_npz(fits_a, tmp_path / "v3.npz", format_version=np.array(3))  # a version from the future
     with pytest.raises(BundleBodyError, match=r"v3\.npz.*version 3"):
         viewer_mod.write_viewer([fits_a, v3], out, mesh=False)
     with pytest.raises(BundleBodyError, match="no fits file"):
@@ -231,9 +223,9 @@ def test_report_uses_a_video_tracks_own_inlier_mask(fits_a, tmp_path):
 
 def test_report_of_a_folder(fits_a, fits_robust, tmp_path):
     root = tmp_path / "all"
-    _rewrite(fits_a, root / "a" / "fits.npz")
-    _rewrite(fits_robust, root / "b" / "deeper" / "fits.npz")
-    _rewrite(fits_a, root / ".hidden" / "fits.npz")  # hidden folders are skipped
+    rewrite_npz(fits_a, root / "a" / "fits.npz")
+    rewrite_npz(fits_robust, root / "b" / "deeper" / "fits.npz")
+    rewrite_npz(fits_a, root / ".hidden" / "fits.npz")  # hidden folders are skipped
     (root / "a" / "other.npz").write_bytes(b"not looked at")  # only files named fits.npz
     result = report_mod.write_report([root])
     assert result.path == root / "report.html"
@@ -253,15 +245,15 @@ def test_report_bad_input(fits_a, tmp_path):
     with pytest.raises(BundleBodyError, match=r"empty.*no fits\.npz found"):
         report_mod.write_report([tmp_path / "empty"], out)
     bad = tmp_path / "bad"
-    _rewrite(fits_a, bad / "ok" / "fits.npz")
-    _rewrite(fits_a, bad / "v3" / "fits.npz", format_version=np.array(3))
+    rewrite_npz(fits_a, bad / "ok" / "fits.npz")
+    rewrite_npz(fits_a, bad / "v3" / "fits.npz", format_version=np.array(3))
     with pytest.raises(BundleBodyError, match=r"v3/fits\.npz.*version 3"):
         report_mod.write_report([bad], out)
     (tmp_path / "junk.npz").write_bytes(b"junk")
     with pytest.raises(BundleBodyError, match=r"junk\.npz.*not an \.npz file"):
         report_mod.write_report([tmp_path / "junk.npz"], out)
     with pytest.raises(BundleBodyError, match=r"no_obs\.npz.*missing key 'observed2d'"):
-        report_mod.write_report([_rewrite(fits_a, tmp_path / "no_obs.npz", observed2d=None)], out)
+        report_mod.write_report([rewrite_npz(fits_a, tmp_path / "no_obs.npz", observed2d=None)], out)
     assert out.read_text() == "old report"
     _no_temp_files(tmp_path)
 

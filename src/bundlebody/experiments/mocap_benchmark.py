@@ -82,7 +82,7 @@ def evaluation_rig(body: BodyModel, shape: torch.Tensor, source: str) -> Keypoin
     """The float64 std17 rig a fit of ``source`` is scored with: the source's joint convention when one is shipped
     for this body model, else the model's own bone heads."""
     rig = body.keypoint_rig(torch.as_tensor(shape, dtype=torch.float64), "std17", shape_derivatives=False).to(torch.float64)
-    convention = convention_for(body, source)
+    convention = convention_for(rig, source)
     return rig if convention is None else apply_convention(rig, convention)
 
 

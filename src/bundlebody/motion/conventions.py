@@ -128,13 +128,12 @@ def shipped_conventions() -> dict[str, KeypointConvention]:
     return out
 
 
-def convention_for(body, source: str) -> KeypointConvention | None:
-    """The shipped convention of ``source`` if it fits ``body``'s std17 rig, else None (scored on the model's own
-    joints: another body model, or a source without one)."""
+def convention_for(rig, source: str) -> KeypointConvention | None:
+    """The shipped convention of ``source`` if it was fitted for ``rig`` (a std17 rig: its keypoints carried by the
+    same bones), else None (scored on the model's own joints: another body model, or a source without one)."""
     convention = shipped_conventions().get(source)
     if convention is None:
         return None
-    rig = body.keypoint_rig(torch.zeros(body.shape_dim, dtype=torch.float64), "std17", shape_derivatives=False)
     bones = convention_bones(rig)
     return convention if bones.shape == convention.bones.shape and np.array_equal(bones, convention.bones) else None
 
