@@ -84,6 +84,34 @@ def test_solve_arrow_raises_when_not_positive_definite() -> None:
         solve_arrow(system)
 
 
+def test_solve_arrow_refuses_a_non_finite_system() -> None:
+    """A NaN in a block (a diverged linearisation) is an error, never a NaN step."""
+    T, n, S = 4, 5, 2
+    H = _random_dense_arrow(T, n, S, seed=2)
+    system = _to_arrow(H, torch.ones(T * n + S, dtype=torch.float64), T, n, S)
+    system.frame_shape[2, 1, 0] = float("nan")
+    with pytest.raises(torch.linalg.LinAlgError):
+        solve_arrow(system)
+    system = _to_arrow(H, torch.ones(T * n + S, dtype=torch.float64), T, n, S)
+    system.gradient_frames[3, 0] = float("inf")
+    with pytest.raises(torch.linalg.LinAlgError):
+        solve_arrow(system)
+
+
+def test_solve_arrow_leaves_its_system_untouched() -> None:
+    """The LAPACK calls work in place on copies: a rejected step reuses the same system."""
+    T, n, S = 6, 5, 3
+    H = _random_dense_arrow(T, n, S, seed=4)
+    system = _to_arrow(H, torch.randn(T * n + S, generator=torch.Generator().manual_seed(1), dtype=torch.float64), T, n, S)
+    before = [t.clone() for t in (system.diagonal, system.lower, system.frame_shape, system.shape_shape, system.gradient_frames, system.gradient_shape)]
+    first = solve_arrow(system)
+    after = (system.diagonal, system.lower, system.frame_shape, system.shape_shape, system.gradient_frames, system.gradient_shape)
+    for a, b in zip(before, after):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    second = solve_arrow(system)
+    torch.testing.assert_close(first[0], second[0], rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("S", [0, 3])
 def test_damped_adds_expected_diagonal(S: int) -> None:
     T, n = 4, 5

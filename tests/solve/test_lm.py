@@ -263,6 +263,22 @@ def test_lm_decreases_monotonically_and_reports(anny32, prior) -> None:
     assert (centre(X) - centre(truth)).norm(dim=-1).mean() < (centre(X0) - centre(truth)).norm(dim=-1).mean()
 
 
+def test_linearise_reuses_the_energy_it_is_given(anny32, prior) -> None:
+    """LM hands its accepted trial's energy to the next linearisation: the system must be the one that
+    linearise builds from scratch (the trial's rig has no shape derivatives; the rows are the same)."""
+    clip = _clip(anny32, 5, seed=3)
+    problem = _problem(anny32, clip, PRESETS["h36m"], prior)
+    params = _perturb(problem.init, seed=11)
+    fresh, e_fresh, _ = lm.linearise(problem, params)
+    rig = anny32.keypoint_rig(params.shape, "coco17", shape_derivatives=False).to(torch.float64)
+    given = energy(problem, params, rig)
+    reused, e_reused, _ = lm.linearise(problem, params, current=given)
+    assert e_reused is given and float(e_reused.total) == pytest.approx(float(e_fresh.total), rel=1e-13)
+    H_fresh, g_fresh = fresh.dense()
+    H_reused, g_reused = reused.dense()
+    assert _relative(H_reused, H_fresh) < 1e-12 and _relative(g_reused, g_fresh) < 1e-12
+
+
 def test_lm_iteration_cap_is_reported(anny32) -> None:
     clip = _clip(anny32, 4)
     problem = _problem(anny32, clip, PRESETS["h36m"])

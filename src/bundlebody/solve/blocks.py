@@ -15,7 +15,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from scipy.linalg.blas import dgemm as _dgemm
+from scipy.linalg.blas import dsyrk as _dsyrk
+from scipy.linalg.blas import dtrsm as _dtrsm
+from scipy.linalg.lapack import dpotrf as _dpotrf
 
 
 @dataclass(frozen=True)
@@ -80,35 +85,53 @@ def damped(system: ArrowSystem, damping: float, min_diagonal: float, isotropic: 
 
 
 def solve_arrow(system: ArrowSystem) -> tuple[torch.Tensor, torch.Tensor]:
-    """Solve ``H [dz; db] = -[g_z; g_b]``; returns ``dz (T, n)``, ``db (S,)``.
+    """Solve ``H [dz; db] = -[g_z; g_b]``; returns ``dz (T, n)``, ``db (S,)`` (float64, whatever came in).
+
+    The Thomas recursion over frames calls BLAS and LAPACK directly (SciPy's wrappers: ``dpotrf``, ``dtrsm``,
+    ``dsyrk``, ``dgemm``): at n ~ 50 each frame is a handful of small calls, so what a call costs besides its
+    flops is what the solve costs, and SciPy's wrappers cost a third of torch's operators (T = 250, n = 51:
+    ~15 vs ~35 ms per solve on a 2-core machine). Every block is handed over as the column-major matrix its
+    row-major memory already is: ``D_t`` is symmetric, ``L_t``'s memory is ``L_t^T``.
 
     Raises ``torch.linalg.LinAlgError`` if the (damped) system is not positive definite.
     """
-    D, L, C = system.diagonal, system.lower, system.frame_shape
+    D = system.diagonal.detach().to(torch.float64).numpy()
+    L = system.lower.detach().to(torch.float64).numpy()
+    C = system.frame_shape.detach().to(torch.float64).numpy()
     T, n, _ = D.shape
     S = C.shape[-1]
-    rhs = torch.cat([-system.gradient_frames[..., None], C], -1)  # (T, n, 1 + S)
-    # Per-frame blocks as lists and fused multiply-adds: at n ~ 50 each step is a handful of small LAPACK
-    # calls, so the number of torch operations per frame is what the solve costs.
-    D_t, L_t, rhs_t = D.unbind(0), L.transpose(1, 2).unbind(0), rhs.unbind(0)
-    chol = [torch.linalg.cholesky(D_t[0])]
-    coupling: list[torch.Tensor] = []  # F_t = chol_{t-1}^-1 L_{t-1}^T, so E_t = F_t^T
-    y = [torch.linalg.solve_triangular(chol[0], rhs_t[0], upper=False)]
-    for t in range(1, T):
-        F = torch.linalg.solve_triangular(chol[-1], L_t[t - 1], upper=False)
-        Ft = F.T
-        chol.append(torch.linalg.cholesky(torch.addmm(D_t[t], Ft, F, alpha=-1.0)))
-        coupling.append(F)
-        y.append(torch.linalg.solve_triangular(chol[-1], torch.addmm(rhs_t[t], Ft, y[-1], alpha=-1.0), upper=False))
-    x = [torch.linalg.solve_triangular(chol[-1].T, y[-1], upper=True)]
+    # Right-hand sides [-g_t, C_t], stored (T, 1 + S, n): each frame's (n, 1 + S) in column-major order.
+    rhs = np.concatenate([-system.gradient_frames.detach().to(torch.float64).numpy()[:, None, :], C.transpose(0, 2, 1)], 1)
+    chol: list[np.ndarray] = []
+    coupling: list[np.ndarray] = [np.empty(0)]  # F_t = chol_{t-1}^-1 L_{t-1}^T (Fortran order), t >= 1
+    y: list[np.ndarray] = []
+    for t in range(T):
+        if t == 0:
+            block, right = D[0].T, rhs[0].T
+        else:
+            F = _dtrsm(1.0, chol[-1], L[t - 1].T, lower=1)
+            coupling.append(F)
+            block = _dsyrk(-1.0, F, beta=1.0, c=D[t].T, trans=1, lower=1)  # D_t - F^T F (lower half)
+            right = _dgemm(-1.0, F, y[-1], 1.0, rhs[t].T, trans_a=1)
+        c, info = _dpotrf(block, lower=1, clean=0, overwrite_a=t > 0)
+        if info != 0:
+            raise torch.linalg.LinAlgError(f"the damped system is not positive definite (frame {t}, LAPACK dpotrf info {info})")
+        chol.append(c)
+        y.append(_dtrsm(1.0, c, right, lower=1, overwrite_b=t > 0))
+    x: list[np.ndarray] = [None] * T  # type: ignore[list-item]
+    x[T - 1] = _dtrsm(1.0, chol[T - 1], y[T - 1], lower=1, trans_a=1, overwrite_b=1)
     for t in range(T - 2, -1, -1):
-        x.append(torch.linalg.solve_triangular(chol[t].T, torch.addmm(y[t], coupling[t], x[-1], alpha=-1.0), upper=True))
-    X = torch.stack(x[::-1])  # (T, n, 1 + S): H_zz^-1 [-g_z, C]
+        x[t] = _dtrsm(1.0, chol[t], _dgemm(-1.0, coupling[t + 1], x[t + 1], 1.0, y[t], overwrite_c=1), lower=1, trans_a=1, overwrite_b=1)
+    X = torch.from_numpy(np.stack(x))  # (T, n, 1 + S): H_zz^-1 [-g_z, C]
+    if not bool(torch.isfinite(X).all()):
+        raise torch.linalg.LinAlgError("the damped system's solution is not finite")
     x_g, x_c = X[..., 0], X[..., 1:]
     if S == 0:
-        return x_g, system.gradient_shape.new_zeros(0)
-    schur = system.shape_shape - torch.einsum("tns,tnr->sr", C, x_c)
-    rhs_b = -system.gradient_shape - torch.einsum("tns,tn->s", C, x_g)
+        return x_g, system.gradient_shape.new_zeros(0, dtype=torch.float64)
+    C_t = torch.from_numpy(C)
+    gradient_shape = system.gradient_shape.detach().to(torch.float64)
+    schur = system.shape_shape.detach().to(torch.float64) - torch.einsum("tns,tnr->sr", C_t, x_c)
+    rhs_b = -gradient_shape - torch.einsum("tns,tn->s", C_t, x_g)
     db = torch.linalg.solve(schur, rhs_b)
     dz = x_g - torch.einsum("tns,s->tn", x_c, db)
     return dz, db

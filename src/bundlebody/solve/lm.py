@@ -236,8 +236,14 @@ class _Accumulator:
         return ArrowSystem(self.D, self.L, self.C, self.E, self.gz, self.gb)
 
 
-def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> tuple[ArrowSystem, EnergyBreakdown, dict[str, float]]:
-    """The Gauss-Newton system at ``params`` and the energy there (``curvature``: ``"irls"`` or ``"exact"``)."""
+def linearise(
+    problem: Problem, params: BodyParams, curvature: str = "irls", current: EnergyBreakdown | None = None
+) -> tuple[ArrowSystem, EnergyBreakdown, dict[str, float]]:
+    """The Gauss-Newton system at ``params`` and the energy there (``curvature``: ``"irls"`` or ``"exact"``).
+
+    ``current``: the energy at ``params`` when the caller has it (LM's accepted trial point), so it is not
+    evaluated twice; its residual rows are those the system is assembled from.
+    """
     t0 = time.perf_counter()
     body = problem.body
     rig = body.keypoint_rig(params.shape, "coco17", shape_derivatives=True).to(torch.float64)
@@ -270,7 +276,8 @@ def linearise(problem: Problem, params: BodyParams, curvature: str = "irls") -> 
         return out.reshape(v.shape[0], r3)
 
     acc = _Accumulator(T, n, S, X.dtype)
-    current = energy(problem, params, rig, keypoints_3d=X)
+    if current is None:
+        current = energy(problem, params, rig, keypoints_3d=X)
     r2 = 2 * K if perspective else r3
     unary3, pair3 = (X.new_zeros(T, r3), X.new_zeros(T, r3)), (X.new_zeros(T - 1, r3), X.new_zeros(T - 1, r3))
     unary2, pair2 = (X.new_zeros(T, r2), X.new_zeros(T, r2)), (X.new_zeros(T - 1, r2), X.new_zeros(T - 1, r2))
@@ -391,7 +398,8 @@ def solve_lm(
         t1 = time.perf_counter()
         trial = _apply_step(problem, params, dz, db)
         rig = problem.body.keypoint_rig(trial.shape, "coco17", shape_derivatives=False).to(torch.float64)
-        e_trial = float(energy(problem, trial, rig).total)
+        trial_energy = energy(problem, trial, rig)
+        e_trial = float(trial_energy.total)
         report.evaluations += 1
         t2 = time.perf_counter()
         # Predicted decrease of the damped quadratic model: 1/2 delta^T (mu diag delta - g).
@@ -428,8 +436,7 @@ def solve_lm(
                     f"energy change {stalled:.2e} of max(|E|, decrease so far) < {config.relative_tolerance:g} on two accepted steps"
                 )
                 break
-            system, _, timing = linearise(problem, params, curvature)
-            report.evaluations += 1
+            system, _, timing = linearise(problem, params, curvature, current=trial_energy)
         else:
             damping *= nu
             nu *= 2
