@@ -22,7 +22,7 @@ With ``--focal PX`` the detections are the perspective image of the body (``bund
 about the frame's centre; 450 px frame, the body ~2.25 m away at 450 px) and both solvers fit with that
 perspective camera, as ``bundlebody fit VIDEO`` does by default.
 
-    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--focal PX] [--json out.json]
+    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--focal PX] [--solve-baseline] [--json out.json]
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ from bundlebody.motion.npz import read_npz  # noqa: E402
 from bundlebody.motion.retarget import retarget  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
 from bundlebody.solve.lbfgs import solve_lbfgs  # noqa: E402
-from bundlebody.solve.lm import solve_lm  # noqa: E402
+from bundlebody.solve.blocks import damped, solve_arrow  # noqa: E402
+from bundlebody.solve.lm import linearise, solve_lm  # noqa: E402
 from bundlebody.solve.problem import BodyParams, make_problem  # noqa: E402
 
 MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "npz"
@@ -117,6 +118,50 @@ def build_problem(body, prior, T: int, seed: int = 0, robust: bool = False, foca
     return problem, file, fps
 
 
+def torch_thomas(system):
+    """The block solve as it was before 2026-12-20 (torch operators per frame): the baseline of ``--solve-baseline``."""
+    D, L, C = system.diagonal, system.lower, system.frame_shape
+    T = D.shape[0]
+    rhs = torch.cat([-system.gradient_frames[..., None], C], -1)
+    D_t, L_t, rhs_t = D.unbind(0), L.transpose(1, 2).unbind(0), rhs.unbind(0)
+    chol = [torch.linalg.cholesky(D_t[0])]
+    coupling = []
+    y = [torch.linalg.solve_triangular(chol[0], rhs_t[0], upper=False)]
+    for t in range(1, T):
+        F = torch.linalg.solve_triangular(chol[-1], L_t[t - 1], upper=False)
+        chol.append(torch.linalg.cholesky(torch.addmm(D_t[t], F.T, F, alpha=-1.0)))
+        coupling.append(F)
+        y.append(torch.linalg.solve_triangular(chol[-1], torch.addmm(rhs_t[t], F.T, y[-1], alpha=-1.0), upper=False))
+    x = [torch.linalg.solve_triangular(chol[-1].T, y[-1], upper=True)]
+    for t in range(T - 2, -1, -1):
+        x.append(torch.linalg.solve_triangular(chol[t].T, torch.addmm(y[t], coupling[t], x[-1], alpha=-1.0), upper=True))
+    X = torch.stack(x[::-1])
+    x_g, x_c = X[..., 0], X[..., 1:]
+    schur = system.shape_shape - torch.einsum("tns,tnr->sr", C, x_c)
+    db = torch.linalg.solve(schur, -system.gradient_shape - torch.einsum("tns,tn->s", C, x_g))
+    return x_g - torch.einsum("tns,s->tn", x_c, db), db
+
+
+def solve_baseline(problem, repeats: int = 5) -> dict:
+    """ms per block solve of the damped system at the initialisation: ``solve_arrow`` against ``torch_thomas``
+    (best of ``repeats``, alternating, same system), and their largest relative difference."""
+    system = damped(linearise(problem, problem.init.to(torch.float64))[0], 1e-3, SolverConfig().min_diagonal,
+                    SolverConfig().isotropic_damping)  # fmt: skip
+    best = {"lapack": float("inf"), "torch": float("inf")}
+    for _ in range(repeats):
+        for name, fn in (("lapack", solve_arrow), ("torch", torch_thomas)):
+            t0 = time.perf_counter()
+            out = fn(system)
+            best[name] = min(best[name], time.perf_counter() - t0)
+            if name == "lapack":
+                new = out
+            else:
+                old = out
+    diff = float((new[0] - old[0]).abs().max() / old[0].abs().max())
+    return {"solve_ms_lapack": 1000 * best["lapack"], "solve_ms_torch": 1000 * best["torch"],
+            "solve_speedup": best["torch"] / best["lapack"], "solve_max_relative_difference": diff}  # fmt: skip
+
+
 def run(solver, problem, config):
     with PeakRss() as memory:
         t0 = time.perf_counter()
@@ -132,6 +177,7 @@ def main() -> None:
     parser.add_argument("--lm-long-iterations", type=int, default=150, help="cap of the LM run that chases the L-BFGS energy")
     parser.add_argument("--robust", action="store_true", help="the in-the-wild energy with three detections per frame")
     parser.add_argument("--focal", type=float, default=None, help="perspective camera of this focal length, px (default: weak perspective)")
+    parser.add_argument("--solve-baseline", action="store_true", help="also time one block solve against the torch recursion it replaced")
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -152,6 +198,8 @@ def main() -> None:
             "lm_peak_rss_mb": lm_mem / 2**20, "initial_energy": lm_report.initial_energy,
             "lm_breakdown_ms_per_frame": {k: 1000 * v / T for k, v in lm_report.timing_breakdown().items()},
         }  # fmt: skip
+        if args.solve_baseline:
+            row.update(solve_baseline(problem))
         if T <= args.lbfgs_max_frames:
             lb_report, lb_s, lb_mem = run(solve_lbfgs, problem, lbfgs_config)
             row.update({
@@ -192,6 +240,10 @@ def main() -> None:
     for r in results:
         b = r["lm_breakdown_ms_per_frame"]
         print(f"T={r['T']}: LM per-frame cost split (ms/frame): " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in b.items()))
+    for r in results:
+        if "solve_ms_lapack" in r:
+            print(f"T={r['T']}: one block solve {r['solve_ms_lapack']:.1f} ms (LAPACK) vs {r['solve_ms_torch']:.1f} ms (torch recursion, "
+                  f"the baseline): {r['solve_speedup']:.2f}x, largest relative difference {r['solve_max_relative_difference']:.1e}")
     by_T = {r["T"]: r for r in results}
     if 250 in by_T and 1000 in by_T:
         print(f"LM ms/frame at T=1000 / T=250: {by_T[1000]['lm_ms_per_frame'] / by_T[250]['lm_ms_per_frame']:.2f} (target <= 1.5)")

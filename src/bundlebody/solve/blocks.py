@@ -79,8 +79,10 @@ def damping_diagonal(system: ArrowSystem, min_diagonal: float, isotropic: float)
 def damped(system: ArrowSystem, damping: float, min_diagonal: float, isotropic: float = 0.0) -> ArrowSystem:
     """Levenberg-Marquardt damping: add ``damping * damping_diagonal(...)`` to the diagonal."""
     d_scale, e_scale = damping_diagonal(system, min_diagonal, isotropic)
-    D = system.diagonal + torch.diag_embed(damping * d_scale)
-    E = system.shape_shape + torch.diag(damping * e_scale)
+    D = system.diagonal.clone()  # one copy, its diagonal raised in place (diag_embed built a second (T, n, n))
+    torch.diagonal(D, dim1=-2, dim2=-1).add_(damping * d_scale)
+    E = system.shape_shape.clone()
+    torch.diagonal(E).add_(damping * e_scale)
     return ArrowSystem(D, system.lower, system.frame_shape, E, system.gradient_frames, system.gradient_shape)
 
 
