@@ -59,11 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--focal", default="auto", help="cam01 fit's camera, as fit VIDEO --focal: auto | none (weak perspective) | PX | calibrated")
     parser.add_argument("--preset", default="h36m", help="energy weights of the cam01 fit, h36m (as bundlebody fit VIDEO) | kinetics")
     parser.add_argument("--config", type=Path, default=None, help="a settings TOML for the cam01 fit, as fit VIDEO --config")
+    parser.add_argument("--lifter", type=Path, default=None, help="the lifter that initialises the cam01 fit, as fit VIDEO --lifter (default: the shipped one)")
     args = parser.parse_args(argv)
     clips = list(CLIPS) if args.clip == "both" else [args.clip]
     results = []
     for clip in clips:
-        results.append(run_check(clip, args.work, args.data, max_frames=args.max_frames, refit=args.refit, preset=args.preset, focal=args.focal, config=args.config,
+        results.append(run_check(clip, args.work, args.data, max_frames=args.max_frames, refit=args.refit, preset=args.preset, focal=args.focal, config=args.config, lifter=args.lifter,
                                  status=lambda m: print(m, file=sys.stderr, flush=True)))  # fmt: skip
     print(table(results))
     for r in results:

@@ -207,6 +207,18 @@ def test_pose2sim_check_end_to_end(shared_data, tmp_path):
     assert result["preset"] == "h36m" and result["focal_px"] == 1920.0
     change = result["clip_scores"]["pa_change_mm"]
     assert change["low"] <= change["mean"] <= change["high"] and change["level"] == 0.95
+    # --lifter: fitted apart (its own cache folder), and the shipped weights under another name score the same
+    import shutil
+
+    from bundlebody.init.lifter import default_lifter_path
+
+    copy = tmp_path / "copy.pt"
+    shutil.copy(default_lifter_path(), copy)
+    again = run_check("single", tmp_path, root, max_frames=12, lifter=copy)
+    assert (tmp_path / "single" / "fit_h36m_fauto_12_lifter-copy" / "summary.json").exists()
+    assert again["clip_scores"]["ba"]["pa_mpjpe_mm"] == pytest.approx(result["clip_scores"]["ba"]["pa_mpjpe_mm"], rel=1e-9)
+    with pytest.raises(BundleBodyError, match="missing.pt"):
+        run_check("single", tmp_path, root, max_frames=12, lifter=tmp_path / "missing.pt")
 
 
 def test_a_track_that_starts_late_is_matched_on_its_own_frames():

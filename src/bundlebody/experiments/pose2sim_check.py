@@ -369,9 +369,13 @@ def evaluate_track(fits: dict, reference_world: NDArray, camera: PinholeCamera, 
 
 
 def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None, status, preset_name: str = "h36m",
-               focal_px: float | None = None, config: Path | None = None) -> dict:  # fmt: skip
-    """``bundlebody fit VIDEO --detections FILE [--preset NAME] [--config TOML]`` with the CLI's other defaults
-    (R,P,T, cmu prior)."""
+               focal_px: float | None = None, config: Path | None = None, lifter: Path | None = None) -> dict:  # fmt: skip
+    """``bundlebody fit VIDEO --detections FILE [--preset NAME] [--config TOML] [--lifter PATH]`` with the CLI's
+    other defaults (R,P,T, cmu prior)."""
+    import functools
+
+    from bundlebody.init.lifter import lifter_initialisation
+
     from bundlebody.body.anny import AnnyBody
     from bundlebody.config import SolverConfig, load_settings, preset
     from bundlebody.fit_video import fit_video
@@ -383,7 +387,7 @@ def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None,
     if status:
         status(f"fitting {video} (cam01, {preset_name}) into {out}")
     return fit_video(video, out, AnnyBody(), weights, solver, load_pose_prior("cmu"), preset_name, detections,
-                     max_frames=max_frames, focal=focal_px)  # fmt: skip
+                     max_frames=max_frames, focal=focal_px, initialise=functools.partial(lifter_initialisation, path=lifter))  # fmt: skip
 
 
 def clip_reference(clip: str, work: Path, data_root: Path | None = None, max_frames: int | None = None,
@@ -421,6 +425,7 @@ def run_check(
     focal: str = "auto",
     status: Callable[[str], None] | None = None,
     config: Path | None = None,
+    lifter: Path | None = None,
 ) -> dict:
     """Run the check on one demo clip (``"single"`` or ``"multi"``); caches in ``work/<clip>``.
 
@@ -430,6 +435,8 @@ def run_check(
     ``focal``: its camera, as ``bundlebody fit VIDEO --focal`` (``"auto"``: perspective with the video's
     longest side as focal length; ``"none"``: weak perspective; px), or ``"calibrated"`` (cam01's calibrated
     focal length). ``config``: a settings TOML for the fit (``bundlebody fit --config``; cached apart, by its name).
+    ``lifter``: the lifter that initialises the fit (``bundlebody fit VIDEO --lifter``; default the shipped one;
+    cached apart, by the file's name).
 
     Returns a JSON-ready dict: the reference's quality (``reference``), per track scores (``tracks``) and
     the clip's pooled scores (``clip``: per-frame errors pooled over matched tracks), in mm and px.
@@ -440,10 +447,11 @@ def run_check(
     work = Path(work) / clip
 
     focal_px = float(cameras[0].K[0, 0]) if focal == "calibrated" else resolve_focal(focal, sizes[0])
-    name = f"fit_{preset}_f{focal}" + ("" if max_frames is None else f"_{max_frames}") + ("" if config is None else f"_{Path(config).stem}")
+    name = f"fit_{preset}_f{focal}" + ("" if max_frames is None else f"_{max_frames}") + ("" if config is None else f"_{Path(config).stem}") + (
+        "" if lifter is None else f"_lifter-{Path(lifter).stem}")
     fit_dir = work / name
     if refit or not (fit_dir / "summary.json").exists():
-        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status, preset, focal_px, config)
+        _fit_cam01(videos[0], det_dir / "cam01.npz", fit_dir, max_frames, status, preset, focal_px, config, lifter)
     summary = json.loads((fit_dir / "summary.json").read_text())
 
     tracks = []
