@@ -16,7 +16,8 @@ engine's own pseudo-labels?
    ``round2`` (the pool re-fitted from the ``p100`` seed-0 lifter, relabelled, fine-tuned again from the
    base; ``round3`` the same from the ``round2`` seed-0 lifter), ``replay`` (the control: the same fine-tuning with the pseudo-label terms weighted 0, so what
    the pseudo-labels add is ``p100`` against ``replay``, not against the base), ``half`` / ``quarter``
-   (``p100`` with the pseudo-label weights at 0.5 / 0.25), ``round3half`` (round 3's labels at 0.5).
+   (``p100`` with the pseudo-label weights at 0.5 / 0.25), ``round2half`` / ``round3half`` (round 2's / 3's
+   labels at 0.5).
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
    does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
@@ -63,13 +64,14 @@ TRAIN_ROWS = {
     "replay": None,  # the same fine-tuning with the pseudo-label terms weighted 0 (mocap replay only): the control
     "half": None,  # p100 with both pseudo-label weights 0.5 (the trade between the pool domain and the rest)
     "quarter": None,  # the same at 0.25
+    "round2half": None,  # round2's labels at weight 0.5
     "round3half": None,  # round3's labels at weight 0.5
     "round2": None,  # needs the p100 seed-0 lifter first
     "round3": None,  # needs the round2 seed-0 lifter
 }
 
 
-CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "quarter": 0.25, "round3half": 0.5}
+CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "quarter": 0.25, "round2half": 0.5, "round3half": 0.5}
 """Rows fine-tuned by this script on the p100 labels with both pseudo-label weights set to this."""
 
 
@@ -199,8 +201,8 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
         labels, pcfg = oracle_labels(work, datasets, seed), PseudoConfig(w_pa=1.0, w_2d=1.0)
     else:
         w = CUSTOM_WEIGHTS[row]
-        if row.startswith("round3"):
-            datasets = [work / "pool_round3", *datasets[1:]]
+        if row.startswith(("round2", "round3")):
+            datasets = [work / f"pool_{row[:6]}", *datasets[1:]]
         labels, pcfg = read_pseudo_labels(datasets, seed=seed), PseudoConfig(w_pa=w, w_2d=w)
     finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
 
