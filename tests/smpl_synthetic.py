@@ -198,3 +198,14 @@ def write_npz(arrays: dict, path: Path, betas: int = 10, drop: tuple[str, ...] =
     content = {k: (np.array(v) if isinstance(v, str) else v) for k, v in content.items()}
     np.savez(path, **content)
     return Path(path)
+
+
+def synthetic_smpl_body(folder: Path, joints: int = 24, **kw):
+    """A ``SmplBody`` (float64, the test face ids) read from a synthetic ``joints``-joint model written as npz in
+    ``folder`` (``kw`` goes to :func:`synthetic_arrays`)."""
+    import torch
+
+    from bundlebody.body.smpl import SmplBody
+
+    path = write_npz(synthetic_arrays(joints, **kw), Path(folder) / f"smpl{joints}.npz")
+    return SmplBody(path, face_vertex_ids=FACE_IDS, dtype=torch.float64)

@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bundlebody.cli import app
+from cli_output import one_line_error
 
 runner = CliRunner()
 
@@ -33,15 +34,6 @@ def failed_dataset(junk_inputs, tmp_path_factory) -> Path:
     assert "1 clips (1 failed), 0 of 0 tracks selected, 0 inlier frames" in result.output
     return out
 
-
-def _one_line_error(result, *needles: str) -> str:
-    text = result.output.strip()
-    assert result.exit_code == 2, result.output
-    assert len(text.splitlines()) == 1 and text.startswith("error: "), text
-    assert "Traceback" not in text
-    for needle in needles:
-        assert needle in text, text
-    return text
 
 
 def _bad_files(tmp_path: Path) -> dict[str, Path]:
@@ -79,27 +71,27 @@ def test_a_bad_build_option_is_one_line_and_nothing_is_written(junk_inputs, tmp_
     extra = [a.format(tmp=tmp_path, **files) for a in extra]
     out = tmp_path / "D"
     result = runner.invoke(app, ["dataset", "build", str(junk_inputs), "--out", str(out), "--quiet", *extra])
-    _one_line_error(result, *needles)
+    one_line_error(result, *needles)
     assert not out.exists()  # refused before the dataset folder is created
 
 
 def test_an_out_path_that_is_a_file_or_a_foreign_folder_is_refused_and_left_alone(junk_inputs, tmp_path):
     a_file = tmp_path / "notes.txt"
     a_file.write_text("keep me")
-    _one_line_error(runner.invoke(app, ["dataset", "build", str(junk_inputs), "--out", str(a_file), "--quiet"]),
+    one_line_error(runner.invoke(app, ["dataset", "build", str(junk_inputs), "--out", str(a_file), "--quiet"]),
                     f"--out {a_file}", "exists and is not a folder")  # fmt: skip
     assert a_file.read_text() == "keep me"
     foreign = tmp_path / "photos"
     foreign.mkdir()
     (foreign / "a.jpg").write_bytes(b"x")
-    _one_line_error(runner.invoke(app, ["dataset", "build", str(junk_inputs), "--out", str(foreign), "--quiet"]),
+    one_line_error(runner.invoke(app, ["dataset", "build", str(junk_inputs), "--out", str(foreign), "--quiet"]),
                     f"--out {foreign}", "not a bundlebody dataset (refusing to write into it)")  # fmt: skip
     assert sorted(p.name for p in foreign.iterdir()) == ["a.jpg"]
 
 
 def test_a_missing_input_is_named(junk_inputs, tmp_path):
     missing = tmp_path / "nowhere.mp4"
-    _one_line_error(runner.invoke(app, ["dataset", "build", str(junk_inputs), str(missing), "--out", str(tmp_path / "D"), "--quiet"]),
+    one_line_error(runner.invoke(app, ["dataset", "build", str(junk_inputs), str(missing), "--out", str(tmp_path / "D"), "--quiet"]),
                     f"{missing}: no such file or folder")  # fmt: skip
 
 
@@ -115,7 +107,7 @@ def test_a_bad_focal_is_refused_before_any_work(tmp_path):
     empty.mkdir()
     out = tmp_path / "D"
     result = runner.invoke(app, ["dataset", "build", str(empty), "--out", str(out), "--quiet", "--focal", "banana"])
-    _one_line_error(result, "--focal")
+    one_line_error(result, "--focal")
     assert not out.exists()
 
 
@@ -139,21 +131,21 @@ def test_stats_prints_the_counts_and_writes_the_histogram(failed_dataset, tmp_pa
 
 
 def test_stats_of_a_folder_that_is_not_a_dataset_is_one_line(tmp_path):
-    _one_line_error(runner.invoke(app, ["dataset", "stats", str(tmp_path)]), "not a compiled bundlebody dataset")
-    _one_line_error(runner.invoke(app, ["dataset", "stats", str(tmp_path / "missing")]), str(tmp_path / "missing"))
+    one_line_error(runner.invoke(app, ["dataset", "stats", str(tmp_path)]), "not a compiled bundlebody dataset")
+    one_line_error(runner.invoke(app, ["dataset", "stats", str(tmp_path / "missing")]), str(tmp_path / "missing"))
 
 
 def test_show_names_an_unknown_clip_and_why_a_failed_clip_has_nothing_to_show(failed_dataset, tmp_path):
     import pyarrow.parquet as pq
 
     video_id = pq.read_table(failed_dataset / "clips.parquet", columns=["video_id"]).column("video_id")[0].as_py()
-    text = _one_line_error(runner.invoke(app, ["dataset", "show", str(failed_dataset), "walk-0000"]), str(failed_dataset))
+    text = one_line_error(runner.invoke(app, ["dataset", "show", str(failed_dataset), "walk-0000"]), str(failed_dataset))
     assert "no clip 'walk-0000' in this dataset" in text and video_id in text  # an example of a real id
     out = tmp_path / "page.html"
-    text = _one_line_error(runner.invoke(app, ["dataset", "show", str(failed_dataset), video_id, "--out", str(out)]))
+    text = one_line_error(runner.invoke(app, ["dataset", "show", str(failed_dataset), video_id, "--out", str(out)]))
     assert f"clip {video_id!r} has no fitted track (failed" in text and "not a readable video file" in text
     assert not out.exists()
-    _one_line_error(runner.invoke(app, ["dataset", "show", str(tmp_path / "missing"), "x"]), str(tmp_path / "missing"))
+    one_line_error(runner.invoke(app, ["dataset", "show", str(tmp_path / "missing"), "x"]), str(tmp_path / "missing"))
 
 
 def test_the_dataset_group_lists_its_commands():

@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bundlebody.cli import app
+from cli_output import one_line_error
 
 runner = CliRunner()
 WIDE = {"COLUMNS": "400"}
@@ -25,14 +26,6 @@ def _coco(path: Path) -> Path:
     path.write_text(json.dumps([{"image_id": t, "category_id": 1, "keypoints": kp, "score": 0.9} for t in range(3)]))
     return path
 
-
-def _one_line_error(result, *fragments: str) -> str:
-    assert result.exit_code == 2, result.output
-    lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
 
 
 def _help(*command: str) -> str:
@@ -58,22 +51,22 @@ def test_help_texts_are_current():
 @pytest.mark.parametrize("value", ["-1", "0"])
 def test_max_iters_must_be_positive(tmp_path, value):
     result = runner.invoke(app, ["fit", str(_coco(tmp_path / "c.json")), "--out", str(tmp_path / "o"), "--max-iters", value])
-    _one_line_error(result, "--max-iters", value)
+    one_line_error(result, "--max-iters", value)
     assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("port", ["70000", "-1", "65536"])
 def test_view_port_range(tmp_path, port):
     result = runner.invoke(app, ["view", str(tmp_path / "fits.npz"), "--serve", "--port", port])
-    _one_line_error(result, "--port", port)
+    one_line_error(result, "--port", port)
 
 
 def test_fit_out_is_an_existing_file_or_under_one(tmp_path):
     coco = _coco(tmp_path / "c.json")
     blocker = tmp_path / "taken.txt"
     blocker.write_text("mine")
-    _one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(blocker)]), "--out", "not a folder")
-    _one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(blocker / "run")]), "--out", "is a file")
+    one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(blocker)]), "--out", "not a folder")
+    one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(blocker / "run")]), "--out", "is a file")
     assert blocker.read_text() == "mine"
 
 
@@ -82,17 +75,17 @@ def test_detect_out_is_a_folder_or_under_a_file(tmp_path):
     video.write_bytes(b"")
     folder = tmp_path / "detections.npz"
     folder.mkdir()
-    _one_line_error(runner.invoke(app, ["detect", str(video), "--out", str(folder)]), "--out", "is a folder")
+    one_line_error(runner.invoke(app, ["detect", str(video), "--out", str(folder)]), "--out", "is a folder")
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    _one_line_error(runner.invoke(app, ["detect", str(video), "--out", str(blocker / "d.npz")]), "--out", "is a file")
+    one_line_error(runner.invoke(app, ["detect", str(video), "--out", str(blocker / "d.npz")]), "--out", "is a file")
 
 
 def test_view_and_report_out_checked(tmp_path):
     folder = tmp_path / "page.html"
     folder.mkdir()
-    _one_line_error(runner.invoke(app, ["view", str(tmp_path / "fits.npz"), "--out", str(folder)]), "--out", "is a folder")
-    _one_line_error(runner.invoke(app, ["report", str(tmp_path), "--out", str(folder)]), "--out", "is a folder")
+    one_line_error(runner.invoke(app, ["view", str(tmp_path / "fits.npz"), "--out", str(folder)]), "--out", "is a folder")
+    one_line_error(runner.invoke(app, ["report", str(tmp_path), "--out", str(folder)]), "--out", "is a folder")
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root may write into any folder")
@@ -102,7 +95,7 @@ def test_out_not_writable(tmp_path):
     locked.chmod(0o555)
     try:
         result = runner.invoke(app, ["fit", str(_coco(tmp_path / "c.json")), "--out", str(locked / "run")])
-        _one_line_error(result, "--out", "permission denied")
+        one_line_error(result, "--out", "permission denied")
     finally:
         locked.chmod(0o755)
 
@@ -113,10 +106,10 @@ def test_bad_config_and_prior_are_one_line(tmp_path):
     binary.write_bytes(bytes(range(256)))
     for config, fragment in ((binary, "not UTF-8"), (tmp_path, "folder")):
         result = runner.invoke(app, ["fit", str(coco), "--out", str(tmp_path / "o"), "--config", str(config), "--quiet"])
-        _one_line_error(result, fragment)
+        one_line_error(result, fragment)
     energy = tmp_path / "energy.toml"
     energy.write_text("energy = 3\n")
-    _one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(tmp_path / "o"), "--config", str(energy)]), "[energy]")
+    one_line_error(runner.invoke(app, ["fit", str(coco), "--out", str(tmp_path / "o"), "--config", str(energy)]), "[energy]")
 
 
 def test_no_warp_banner(tmp_path):

@@ -29,6 +29,7 @@ from bundlebody.body.smpl import SmplBody, load_smpl_arrays  # noqa: E402
 from bundlebody.cli import app  # noqa: E402
 from bundlebody.cli_model import convert_model_file  # noqa: E402
 from bundlebody.errors import BundleBodyError  # noqa: E402
+from cli_output import one_line_error  # noqa: E402
 
 runner = CliRunner()
 
@@ -52,14 +53,6 @@ def arrays():
 def pkl(tmp_path_factory, arrays) -> Path:
     return write_chumpy_pickle(arrays, tmp_path_factory.mktemp("model") / "model.pkl")
 
-
-def _one_line_error(result, *fragments: str) -> str:
-    assert result.exit_code == 2, result.output
-    lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
 
 
 def _import(source: Path, out: Path):
@@ -120,7 +113,7 @@ def test_an_existing_folder_as_out_is_refused(pkl, tmp_path):
     with pytest.raises(BundleBodyError, match=r"out\.npz: exists and is not a file"):
         convert_model_file(pkl, folder)
     assert folder.is_dir() and not any(folder.iterdir())
-    _one_line_error(_import(pkl, folder), "exists and is not a file")
+    one_line_error(_import(pkl, folder), "exists and is not a file")
 
 
 # ------------------------------------------------------------------------------------- bundlebody model import
@@ -171,7 +164,7 @@ def test_cli_import_refuses_non_smpl_and_hostile_files_in_one_line(arrays, tmp_p
     out = tmp_path / "out" / "model.npz"
     out.parent.mkdir()
     out.write_bytes(b"previous conversion")
-    line = _one_line_error(_import(source, out), fragment, source.name)
+    line = one_line_error(_import(source, out), fragment, source.name)
     assert "Traceback" not in line
     assert not (sources / "pwned").exists()  # nothing in the file ran
     assert out.read_bytes() == b"previous conversion"  # the old output is untouched

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from npz_files import rewrite_npz  # noqa: E402
 
-from smpl_synthetic import FACE_IDS, synthetic_arrays, write_npz  # noqa: E402
+from smpl_synthetic import synthetic_smpl_body  # noqa: E402
 
 from bundlebody.body.anny import ANNY_STD17_BONES  # noqa: E402
 from bundlebody.body.model import COCO17_NAMES  # noqa: E402
@@ -58,10 +58,7 @@ def anny_fits(tmp_path_factory, anny32) -> Path:
 
 @pytest.fixture(scope="session")
 def smpl_body(tmp_path_factory):
-    from bundlebody.body.smpl import SmplBody
-
-    path = write_npz(synthetic_arrays(24), tmp_path_factory.mktemp("smpl_model") / "smpl.npz")
-    return SmplBody(path, face_vertex_ids=FACE_IDS, dtype=torch.float64)
+    return synthetic_smpl_body(tmp_path_factory.mktemp("smpl_model"), 24)
 
 
 @pytest.fixture(scope="session")

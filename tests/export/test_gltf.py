@@ -22,7 +22,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from smpl_synthetic import FACE_IDS, synthetic_arrays, write_npz  # noqa: E402
+from smpl_synthetic import synthetic_smpl_body  # noqa: E402
 
 from bundlebody.body.rotations import quat_xyzw_to_rotmat  # noqa: E402
 from bundlebody.config import PRESETS  # noqa: E402
@@ -50,10 +50,7 @@ _WIDTH = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 
 @pytest.fixture(scope="module")
 def body(tmp_path_factory):
-    from bundlebody.body.smpl import SmplBody
-
-    path = write_npz(synthetic_arrays(24), tmp_path_factory.mktemp("smpl_model") / "smpl.npz")
-    return SmplBody(path, face_vertex_ids=FACE_IDS, dtype=torch.float64)
+    return synthetic_smpl_body(tmp_path_factory.mktemp("smpl_model"), 24)
 
 
 @pytest.fixture(scope="module")

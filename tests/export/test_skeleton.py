@@ -21,7 +21,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from npz_files import rewrite_npz  # noqa: E402
-from smpl_synthetic import FACE_IDS, synthetic_arrays, write_npz  # noqa: E402
+from smpl_synthetic import synthetic_smpl_body  # noqa: E402
 
 from bundlebody.config import PRESETS  # noqa: E402
 from bundlebody.errors import BundleBodyError  # noqa: E402
@@ -57,10 +57,7 @@ def anny_fits(tmp_path_factory, anny32) -> Path:
 @pytest.fixture(scope="module")
 def smplh_body(tmp_path_factory):
     """A synthetic SMPL-H model (52 joints, 22 optimised, dense weights) with no pose correctives: pure LBS."""
-    from bundlebody.body.smpl import SmplBody
-
-    path = write_npz(synthetic_arrays(52, pose_correctives=False), tmp_path_factory.mktemp("smplh") / "smplh.npz")
-    return SmplBody(path, face_vertex_ids=FACE_IDS, dtype=torch.float64)
+    return synthetic_smpl_body(tmp_path_factory.mktemp("smplh"), 52, pose_correctives=False)
 
 
 @pytest.fixture(scope="module")

@@ -374,7 +374,10 @@ def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None,
     other defaults (R,P,T, cmu prior)."""
     import functools
 
-    from bundlebody.init.lifter import lifter_initialisation
+    from bundlebody.init.lifter import lifter_initialisation, load_lifter
+
+    if lifter is not None:
+        load_lifter(lifter)  # a bad file is refused here, naming it, before any track is fitted (then cached)
 
     from bundlebody.body.anny import AnnyBody
     from bundlebody.config import SolverConfig, load_settings, preset
