@@ -15,7 +15,8 @@ from bundlebody.camera import fit_weak_perspective
 from bundlebody.config import EnergyWeights, SolverConfig
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.errors import BundleBodyError
-from bundlebody.solve.lm import SolveReport, solve_lm
+from bundlebody.solve.levenberg_marquardt import SolveReport
+from bundlebody.solve.lm import solve_lm
 from bundlebody.solve.problem import BodyParams, Problem, energy, make_problem, nearest_valid_frames
 
 SOLVERS = ("lm", "lbfgs", "none")

@@ -15,7 +15,7 @@ import scipy.optimize
 import torch
 
 from bundlebody.config import SolverConfig
-from bundlebody.solve.lm import IterationRecord, SolveReport
+from bundlebody.solve.levenberg_marquardt import IterationRecord, SolveReport
 from bundlebody.solve.problem import BodyParams, Problem, energy
 
 

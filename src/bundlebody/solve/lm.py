@@ -1,11 +1,11 @@
-"""Structured Levenberg-Marquardt for the whole-video energy.
+"""Structured Levenberg-Marquardt for the whole-video energy: its Gauss-Newton system, and ``solve_lm``.
 
-Per iteration: one linearisation from the fast keypoint path's analytic Jacobians (batched over frames),
-Huber curvature from IRLS weights until steps stop paying (then exact curvature), the damped normal
-equations assembled per frame and per neighbouring pair, one O(T) block-tridiagonal solve with a Schur
-complement on the shape, and steps accepted only when the true energy decreases (Nielsen's damping rule).
-The gradient is always exact, so the fixed point is the energy's true minimum. Rotation vectors are kept
-within one turn (``canonical_chart``).
+Per iteration (the loop is ``solve.levenberg_marquardt``'s, shared with retargeting): one linearisation from
+the fast keypoint path's analytic Jacobians (batched over frames), Huber curvature from IRLS weights until
+steps stop paying (then exact curvature), the damped normal equations assembled per frame and per
+neighbouring pair, one O(T) block-tridiagonal solve with a Schur complement on the shape, and steps accepted
+only when the true energy decreases (Nielsen's damping rule). The gradient is always exact, so the fixed
+point is the energy's true minimum. Rotation vectors are kept within one turn (``canonical_chart``).
 
 Unknowns per frame ``z_t = [pose (3B), camera (3)]``, camera in reference pixels; plus the clip's shape.
 """
@@ -13,7 +13,7 @@ Unknowns per frame ``z_t = [pose (3B), camera (3)]``, camera in reference pixels
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import torch
@@ -22,49 +22,10 @@ from bundlebody.body.rig import rig_jacobians, subtree_matrix
 from bundlebody.body.rotations import wrap_rotvec
 from bundlebody.camera import projection_jacobians
 from bundlebody.config import SolverConfig
-from bundlebody.solve.blocks import ArrowSystem, damped, damping_diagonal, solve_arrow
+from bundlebody.solve.blocks import ArrowSystem
+from bundlebody.solve.levenberg_marquardt import IterationRecord, SolveReport, levenberg_marquardt
 from bundlebody.solve.problem import BodyParams, EnergyBreakdown, Problem, energy
 from bundlebody.solve.residuals import PriorTerm
-
-
-@dataclass
-class IterationRecord:
-    """One LM iteration: energy after it, whether its step was taken, damping, and timings (s)."""
-
-    iteration: int
-    energy: float
-    accepted: bool
-    damping: float
-    curvature: str
-    jacobian_s: float
-    assembly_s: float
-    solve_s: float
-    evaluate_s: float
-
-
-@dataclass
-class SolveReport:
-    """What a solve did: the per-iteration log, the stopping reason, and totals."""
-
-    solver: str
-    iterations: list[IterationRecord] = field(default_factory=list)
-    initial_energy: float = float("nan")
-    final_energy: float = float("nan")
-    stop_reason: str = ""
-    seconds: float = 0.0
-    evaluations: int = 0
-
-    @property
-    def accepted(self) -> int:
-        return sum(r.accepted for r in self.iterations)
-
-    @property
-    def rejected(self) -> int:
-        return sum(not r.accepted for r in self.iterations)
-
-    def timing_breakdown(self) -> dict[str, float]:
-        keys = ("jacobian_s", "assembly_s", "solve_s", "evaluate_s")
-        return {k: sum(getattr(r, k) for r in self.iterations) for k in keys}
 
 
 class _Accumulator:
@@ -360,6 +321,23 @@ def canonical_chart(problem: Problem, pose: torch.Tensor) -> torch.Tensor:
     return wrap_rotvec(pose)
 
 
+@dataclass(frozen=True)
+class VideoLeastSquares:
+    """The whole-video energy as :class:`bundlebody.solve.levenberg_marquardt.LeastSquares` (variables: ``BodyParams``)."""
+
+    problem: Problem
+
+    def evaluate(self, params: BodyParams) -> EnergyBreakdown:
+        rig = self.problem.body.keypoint_rig(params.shape, "coco17", shape_derivatives=False).to(torch.float64)
+        return energy(self.problem, params, rig)
+
+    def linearise(self, params: BodyParams, curvature: str, current: EnergyBreakdown | None):
+        return linearise(self.problem, params, curvature, current)
+
+    def retract(self, params: BodyParams, dz: torch.Tensor, db: torch.Tensor) -> BodyParams:
+        return _apply_step(self.problem, params, dz, db)
+
+
 def solve_lm(
     problem: Problem,
     start: BodyParams | None = None,
@@ -371,80 +349,5 @@ def solve_lm(
     ``progress`` is called with each iteration's record (the CLI draws its progress bar from it).
     """
     torch.set_num_threads(config.threads)
-    t_start = time.perf_counter()
     params = (start or problem.init).to(torch.float64).detach()
-    report = SolveReport(solver="lm")
-    damping = config.initial_damping
-    nu = 2.0
-    curvature = "irls"
-    small_steps = 0
-    system, current, timing = linearise(problem, params, curvature)
-    e_current = float(current.total)
-    report.initial_energy = e_current
-    report.evaluations = 1
-    for iteration in range(1, config.max_iterations + 1):
-        grad_norm = max(float(system.gradient_frames.abs().max()), float(system.gradient_shape.abs().max()) if system.gradient_shape.numel() else 0.0)
-        if grad_norm < config.gradient_tolerance:
-            report.stop_reason = f"gradient max-norm {grad_norm:.2e} < {config.gradient_tolerance:g}"
-            break
-        t0 = time.perf_counter()
-        try:
-            dz, db = solve_arrow(damped(system, damping, config.min_diagonal, config.isotropic_damping))
-        except torch.linalg.LinAlgError:
-            damping *= nu
-            nu *= 2
-            report.iterations.append(IterationRecord(iteration, e_current, False, damping, curvature, 0, 0, time.perf_counter() - t0, 0))
-            continue
-        t1 = time.perf_counter()
-        trial = _apply_step(problem, params, dz, db)
-        rig = problem.body.keypoint_rig(trial.shape, "coco17", shape_derivatives=False).to(torch.float64)
-        trial_energy = energy(problem, trial, rig)
-        e_trial = float(trial_energy.total)
-        report.evaluations += 1
-        t2 = time.perf_counter()
-        # Predicted decrease of the damped quadratic model: 1/2 delta^T (mu diag delta - g).
-        step = torch.cat([dz.reshape(-1), db])
-        d_scale, e_scale = damping_diagonal(system, config.min_diagonal, config.isotropic_damping)
-        H_diag = torch.cat([d_scale.reshape(-1), e_scale])
-        g = torch.cat([system.gradient_frames.reshape(-1), system.gradient_shape])
-        predicted = 0.5 * float(step @ (damping * H_diag * step - g))
-        gain = (e_current - e_trial) / predicted if predicted > 0 else -1.0
-        accepted = e_trial < e_current and torch.isfinite(torch.tensor(e_trial)).item()
-        record = IterationRecord(iteration, e_trial if accepted else e_current, accepted, damping, curvature,
-                                 timing["jacobian_s"], timing["assembly_s"], t1 - t0, t2 - t1)  # fmt: skip
-        report.iterations.append(record)
-        timing = {"jacobian_s": 0.0, "assembly_s": 0.0}  # a rejected step reuses this linearisation
-        if progress is not None:
-            progress(record)
-        if accepted:
-            decrease = e_current - e_trial
-            relative = decrease / max(abs(e_current), 1e-300)
-            # The stopping scale is the energy or the decrease made so far, whichever is larger: an energy
-            # near zero (E_J is a negative log-likelihood; the robust preset's hinge and truncations leave
-            # little else) is no scale, and a rule relative to it alone never fired there.
-            stalled = decrease / max(abs(e_current), report.initial_energy - e_current, 1e-300)
-            params, e_current = trial, e_trial
-            damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3) if gain > 0 else 1.0
-            nu = 2.0
-            if curvature == "irls" and relative < config.exact_switch:
-                curvature = "exact"
-            # Stop after two accepted steps in a row each gain less than the tolerance: a single small step
-            # often just follows a rejection (high damping) and says little about convergence.
-            small_steps = small_steps + 1 if stalled < config.relative_tolerance else 0
-            if small_steps >= 2:
-                report.stop_reason = (
-                    f"energy change {stalled:.2e} of max(|E|, decrease so far) < {config.relative_tolerance:g} on two accepted steps"
-                )
-                break
-            system, _, timing = linearise(problem, params, curvature, current=trial_energy)
-        else:
-            damping *= nu
-            nu *= 2
-            if damping > 1e16:
-                report.stop_reason = "damping grew past 1e16 (no decrease possible at this precision)"
-                break
-    else:
-        report.stop_reason = f"iteration cap {config.max_iterations}"
-    report.final_energy = e_current
-    report.seconds = time.perf_counter() - t_start
-    return params, report
+    return levenberg_marquardt(VideoLeastSquares(problem), params, config, progress)
