@@ -119,3 +119,64 @@ def test_retargeted_rotation_vectors_stay_within_one_turn(anny32, shared_data):
     norms = np.linalg.norm(result.pose, axis=-1)
     assert norms.max() <= math.pi + 1e-6, norms.max()
     assert result.median_residual_mm() < 9.0  # rt1: 6.7 mm on these frames
+
+
+# ------------------------------------------------------------------ the retargeting energy as an LM problem
+
+
+def _problem(body, frames: int = 5, seed: int = 2, **kwargs):
+    from bundlebody.motion.retarget import camera_targets, retargeting_problem
+
+    motion, _ = _synthetic_motion(body, frames=frames, seed=seed)
+    X, glitch, _ = camera_targets(motion, fps=None)
+    return retargeting_problem(body, X, glitch, **kwargs)
+
+
+@pytest.mark.parametrize("fit_shape", [True, False])
+def test_retargeting_system_gradient_matches_autograd(anny32, fit_shape: bool):
+    """The LM system is the energy's own: its gradient is autograd's (H = 2 J^T W J, g = 2 J^T W r), the shape's
+    entries zero when the shape is fixed."""
+    problem, (pose, trans, shared), _ = _problem(anny32, fit_shape=fit_shape)
+    g = torch.Generator().manual_seed(5)
+    pose = pose + 0.3 * torch.randn(pose.shape, generator=g, dtype=torch.float64)
+    trans = trans + 0.05 * torch.randn(trans.shape, generator=g, dtype=torch.float64)
+    shared = shared + 0.2 * torch.randn(shared.shape, generator=g, dtype=torch.float64)
+    system, current, _ = problem.linearise((pose, trans, shared), "exact", None)
+    x = [v.clone().requires_grad_(True) for v in (pose, trans)]
+    e = problem.energy((x[0], x[1], shared))
+    assert float(e.detach()) == pytest.approx(float(current.total), rel=1e-12)
+    dp, dt = torch.autograd.grad(e, x)
+    F = pose.shape[0]
+    torch.testing.assert_close(system.gradient_frames, torch.cat([dp.reshape(F, -1), dt], 1), rtol=1e-7, atol=1e-9)
+    # The rig's shape derivatives are its own (no autograd through the shape): central differences.
+    h = 1e-5
+    expected = torch.zeros_like(shared)
+    for i in range(shared.shape[0]):
+        step = torch.zeros_like(shared)
+        step[i] = h
+        expected[i] = (problem.energy((pose, trans, shared + step)) - problem.energy((pose, trans, shared - step))) / (2 * h)
+    if not fit_shape:
+        expected[: anny32.shape_dim] = 0.0  # a fixed shape gets no step
+    torch.testing.assert_close(system.gradient_shape, expected, rtol=1e-6, atol=1e-7)
+    # Gauss-Newton is the exact Hessian where the residuals vanish; here at least symmetric positive definite.
+    D = system.diagonal
+    torch.testing.assert_close(D, D.transpose(1, 2))
+    assert bool((torch.linalg.eigvalsh(D) > 0).all())
+
+
+def test_pose_first_stage_holds_the_shared_block(anny32):
+    """The first stage (``pose_first_iterations``) moves poses and translations only: the shape and offsets
+    come out exactly as they went in, the energy falls, and the full fit from there still recovers the body."""
+    from dataclasses import replace
+
+    from bundlebody.config import SolverConfig
+    from bundlebody.solve.levenberg_marquardt import levenberg_marquardt
+
+    problem, start, _ = _problem(anny32, frames=6, seed=3)
+    start = (start[0], start[1], start[2] + 0.1)  # a shared block away from its optimum
+    (pose, trans, shared), report = levenberg_marquardt(replace(problem, solve_shared=False), start, SolverConfig(max_iterations=10), robust=False)
+    assert torch.equal(shared, start[2])
+    assert not torch.equal(pose, start[0]) and report.final_energy < report.initial_energy
+    motion, _ = _synthetic_motion(anny32, frames=6, seed=3)
+    for first in (0, 20):
+        assert np.median(retarget(anny32, motion, fps=None, pose_first_iterations=first).residual_mm) < 3.0

@@ -12,25 +12,26 @@ sequence. ``x_k`` are the model's std17 keypoints from the fast rig (``rig_jacob
 Jacobians). Missing joints (NaN) and glitch frames get weight 0. The small pose regulariser keeps
 unobservable rotations (a forearm's twist, the head bone, which moves no std17 joint) near zero. The
 normal equations are an ``ArrowSystem`` with zero ``lower`` blocks (frames are independent given the
-shape), solved by ``solve_arrow`` (per-frame blocks + a Schur complement on the shape).
+shape), and the loop is the project's one Levenberg-Marquardt (``solve.levenberg_marquardt``, the video
+fit's too), on this energy's own problem (:func:`retargeting_problem`).
 
-The root orientation of every frame starts from a closed-form body frame (hips/shoulders across, pelvis
-to neck up), so any yaw works; the translation starts at the pelvis (the root bone's head is the std17
-pelvis).
-
-**Canonical rotation vectors.** A whole turn about a bone's axis moves no joint, so LM is free to carry an
-unobservable twist (clavicle against upper arm, a spine bone against its neighbour) many turns out: before
-retarget version ``rt2`` the corpus had upper-arm vectors up to 18-21 rad, and the pose prior fitted on them
-was damaged (issue 18). Every accepted step is now taken back to the same rotations' canonical vectors
-(:func:`canonical_rotvec`: norm <= pi, the antipodal tie at pi broken by one fixed rule), so the small pose
-regulariser measures the rotation's real angle, and every returned ``pose`` is canonical.
+**Retarget version rt3** (issue 17) moved from this module's own LM loop (damping /3 on success, x4 up to 8
+tries per iteration, stop on one small step) to the shared one (Nielsen's damping rule from the gain ratio,
+stop on two small steps, a rejected step counting as an iteration: the cap went from 30 to 60), and fits in
+two stages: first the poses and translations alone (at most ``pose_first_iterations``), the shape and offsets
+held at their start, then everything. From the rest pose a shape step taken while every limb is still wrong
+can settle the clip in another shape's basin; posing first avoids most of it. The energy has many local
+minima and both versions end in one: on 25 sequences of every source (docs/RESULTS.md section 5) rt3 ends
+lower than rt2 on 14 (down to 0.45x the energy), higher on 4 (at most 1.07x), geometric mean 0.91x.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 import torch
@@ -41,7 +42,9 @@ from bundlebody.body.rig import rig_jacobians, rig_keypoints, subtree_matrix
 from bundlebody.body.rotations import rotmat_to_rotvec, wrap_rotvec
 from bundlebody.errors import BundleBodyError
 from bundlebody.motion.types import Motion
-from bundlebody.solve.blocks import ArrowSystem, damped, solve_arrow
+from bundlebody.config import SolverConfig
+from bundlebody.solve.blocks import ArrowSystem
+from bundlebody.solve.levenberg_marquardt import levenberg_marquardt
 
 log = logging.getLogger(__name__)
 
@@ -223,8 +226,6 @@ def _initial_root(rest: np.ndarray, target: np.ndarray) -> np.ndarray:
 def _with_offsets(rig, offsets: torch.Tensor, derivatives: bool):
     """The std17 rig with the joint-definition ``offsets (OFFSET_DIM,)`` added; with ``derivatives``
     its shape derivatives are extended by ``OFFSET_DIM`` columns (d keypoint / d offset)."""
-    from dataclasses import replace
-
     r = rig.offsets.clone()
     K, B = r.shape[:2]
     mirror = torch.tensor([-1.0, 1.0, 1.0], dtype=r.dtype)
@@ -261,7 +262,7 @@ def retarget(
     body,
     motion: Motion,
     fps: float | None = 30.0,
-    iterations: int = 30,
+    iterations: int = 60,
     *,
     max_frames: int | None = None,
     pose_reg: float = 1e-4,
@@ -272,6 +273,7 @@ def retarget(
     fit_shape: bool = True,
     fit_offsets: bool = True,
     tolerance: float = 1e-7,
+    pose_first_iterations: int = 20,
 ) -> Retargeted:
     """Fit ``body``'s std17 rig to ``motion``'s std17 joints (see the module docstring).
 
@@ -279,7 +281,7 @@ def retarget(
         body: a BodyModel (Anny: ``AnnyBody``); its ``keypoint_rig(shape, "std17")`` is used.
         motion: a Motion with ``std17`` (Z-up world, metres).
         fps: resample to this rate first (None: keep the motion's rate).
-        iterations: Levenberg-Marquardt iterations (at most).
+        iterations: Levenberg-Marquardt iterations (at most; a rejected step counts as one).
         max_frames: keep only the first ``max_frames`` frames after resampling.
         pose_reg: Tikhonov weight (m^2 per rad^2) on every non-root bone's rotation vector.
         shape_reg: Tikhonov weight on the unconstrained shape, per frame.
@@ -290,7 +292,10 @@ def retarget(
         fit_shape: optimise the shared shape.
         fit_offsets: also fit the constant joint-definition offsets (``_OFFSET_GROUPS``), which absorb
             the differences between the mocap skeleton's joint centres and Anny's bone heads.
-        tolerance: stop when an accepted step lowers the cost by less than this fraction.
+        tolerance: stop when two accepted steps in a row each lower the cost by less than this fraction
+            (``SolverConfig.relative_tolerance``).
+        pose_first_iterations: first at most this many iterations on the poses and translations alone, the
+            shape and offsets held at their start (0: everything from the start).
     """
     X_np, glitch, out_fps = camera_targets(motion, fps, max_frames)
     return retarget_targets(
@@ -307,18 +312,93 @@ def retarget(
         fit_shape=fit_shape,
         fit_offsets=fit_offsets,
         tolerance=tolerance,
+        pose_first_iterations=pose_first_iterations,
         source=motion.source,
         name=motion.name,
     )
 
 
-def retarget_targets(
+@dataclass(frozen=True)
+class _Cost:
+    total: float
+
+
+@dataclass(frozen=True)
+class _RetargetLeastSquares:
+    """The retargeting energy (module docstring) as a ``LeastSquares`` problem for the project's one
+    Levenberg-Marquardt loop. Variables ``(pose (F, B, 3), translation (F, 3), shared (P,))``; per frame the
+    unknowns are ``z_t = [pose_t (3B), translation_t (3)]``, the shared block the shape and joint offsets.
+    Frames are independent given the shared block (zero ``lower`` blocks)."""
+
+    rig_at: Callable[[torch.Tensor, bool], object]
+    subtree: torch.Tensor
+    targets: torch.Tensor  # (F, 17, 3) camera frame, m (0 where missing)
+    weights: torch.Tensor  # (F, 51) per residual row
+    reg: torch.Tensor  # (n,) Tikhonov weights on z_t
+    shared_reg: torch.Tensor  # (P,) on the shared block
+    free: torch.Tensor  # (P,) bool: the shared unknowns that move
+    solve_shared: bool
+
+    def frame_costs(self, x) -> torch.Tensor:
+        """``(F,)`` each frame's share of the energy: its joints' weighted squared residuals and its own
+        unknowns' regulariser (differentiable)."""
+        pose, trans, shared = x
+        F = pose.shape[0]
+        r = (rig_keypoints(self.rig_at(shared, False), pose, trans) - self.targets).reshape(F, -1)
+        z = torch.cat([pose.reshape(F, -1), trans], 1)
+        return (self.weights * r * r).sum(1) + (self.reg * z * z).sum(1)
+
+    def energy(self, x) -> torch.Tensor:
+        """The energy (a 0-d tensor, differentiable): the frames' costs plus the shared block's regulariser."""
+        shared = x[2]
+        return self.frame_costs(x).sum() + (self.shared_reg * shared * shared).sum()
+
+    def evaluate(self, x) -> _Cost:
+        return _Cost(float(self.energy(x)))
+
+    def linearise(self, x, curvature: str, current: _Cost | None):
+        """The system of the energy as written (``H = 2 J^T W J + 2 diag(reg)``, ``g = 2 J^T W r + 2 reg z``)."""
+        del curvature  # a plain sum of squares
+        t0 = time.perf_counter()
+        pose, trans, shared = x
+        F, B = pose.shape[:2]
+        n = 3 * B + 3
+        dtype = pose.dtype
+        jac = rig_jacobians(self.rig_at(shared, self.solve_shared), pose, trans, subtree=self.subtree)
+        t1 = time.perf_counter()
+        w = self.weights
+        r = (jac.keypoints - self.targets).reshape(F, -1)  # (F, 51)
+        Jf = torch.cat([jac.d_pose.reshape(F, -1, 3 * B), jac.d_translation.reshape(1, -1, 3).expand(F, -1, 3)], -1)  # (F, 51, n)
+        wJ = w[..., None] * Jf
+        z = torch.cat([pose.reshape(F, -1), trans], 1)
+        D = Jf.transpose(1, 2) @ wJ + torch.diag(self.reg)
+        g = torch.einsum("fri,fr->fi", wJ, r) + self.reg * z
+        if self.solve_shared:
+            P = shared.shape[0]
+            Js = jac.d_shape.reshape(F, -1, P) * self.free.to(dtype)  # fixed shape: zero columns
+            Cs = wJ.transpose(1, 2) @ Js
+            E = torch.einsum("fri,frj->ij", w[..., None] * Js, Js) + torch.diag(self.shared_reg)
+            gs = torch.einsum("frs,fr->s", w[..., None] * Js, r) + self.shared_reg * shared * self.free.to(dtype)
+        else:
+            Cs, E, gs = torch.zeros(F, n, 0, dtype=dtype), torch.zeros(0, 0, dtype=dtype), torch.zeros(0, dtype=dtype)
+        system = ArrowSystem(2 * D, torch.zeros(max(F - 1, 0), n, n, dtype=dtype), 2 * Cs, 2 * E, 2 * g, 2 * gs)
+        t2 = time.perf_counter()
+        return system, current if current is not None else self.evaluate(x), {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
+
+    def retract(self, x, dz: torch.Tensor, db: torch.Tensor):
+        """The step, its rotations taken to canonical vectors (a whole turn moves no joint; only the pose
+        regulariser, which then measures the real angle, can tell, and it can only drop)."""
+        pose, trans, shared = x
+        F, B = pose.shape[:2]
+        new_shared = shared + db if self.solve_shared else shared
+        return canonical_rotvec(pose + dz[:, : 3 * B].reshape(F, B, 3)), trans + dz[:, 3 * B :], new_shared
+
+
+def retargeting_problem(
     body,
     targets: np.ndarray,
-    glitch: np.ndarray | None,
-    fps: float,
+    glitch: np.ndarray | None = None,
     *,
-    iterations: int = 30,
     pose_reg: float = 1e-4,
     shape_reg: float = 1e-4,
     offset_reg: float = 0.05,
@@ -326,11 +406,11 @@ def retarget_targets(
     shape: torch.Tensor | np.ndarray | None = None,
     fit_shape: bool = True,
     fit_offsets: bool = True,
-    tolerance: float = 1e-7,
-    source: str = "",
     name: str = "",
-) -> Retargeted:
-    """``retarget`` on camera-frame std17 targets ``(F, 17, 3)`` (NaN = missing) directly."""
+) -> tuple[_RetargetLeastSquares, tuple[torch.Tensor, torch.Tensor, torch.Tensor], np.ndarray]:
+    """The retargeting energy on camera-frame std17 ``targets (F, 17, 3)`` (NaN = missing; arguments as
+    :func:`retarget`'s), its starting point ``(pose (F, B, 3), translation (F, 3), shared (P,))`` and the
+    frames that count, ``valid (F,)`` (not a glitch, every joint but the toes finite)."""
     dtype = torch.float64
     X_np = np.asarray(targets, dtype=np.float64)
     F = X_np.shape[0]
@@ -385,69 +465,50 @@ def retarget_targets(
     subtree = subtree_matrix(rig0.parents)
     solve_shared = bool(free.any())
 
-    def unknowns(p: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        return torch.cat([p.reshape(F, -1), t], 1)
+    problem = _RetargetLeastSquares(rig_at, subtree, X, w, reg, shared_reg, free, solve_shared)
+    return problem, (pose, trans, shared), valid
 
-    def cost_of(p: torch.Tensor, t: torch.Tensor, x: torch.Tensor) -> float:
-        r = (rig_keypoints(rig_at(x, False), p, t) - X).reshape(F, -1)
-        z = unknowns(p, t)
-        return float((w * r * r).sum() + (reg * z * z).sum() + (shared_reg * x * x).sum())
 
-    damping = 1e-3
-    cost = cost_of(pose, trans, shared)
-    it = 0
-    for it in range(iterations):
-        rig = rig_at(shared, solve_shared)
-        jac = rig_jacobians(rig, pose, trans, subtree=subtree)
-        r = (jac.keypoints - X).reshape(F, -1)  # (F, 51)
-        Jp = jac.d_pose.reshape(F, -1, 3 * B)
-        Jt = jac.d_translation.reshape(1, -1, 3).expand(F, -1, 3)
-        Jf = torch.cat([Jp, Jt], -1)  # (F, 51, n)
-        wJ = w[..., None] * Jf
-        z = unknowns(pose, trans)
-        D = Jf.transpose(1, 2) @ wJ + torch.diag(reg)
-        g = torch.einsum("fri,fr->fi", wJ, r) + reg * z
-        if solve_shared:
-            Js = jac.d_shape.reshape(F, -1, P) * free.to(dtype)  # fixed shape: zero columns
-            Cs = wJ.transpose(1, 2) @ Js
-            E = torch.einsum("fri,frj->ij", w[..., None] * Js, Js) + torch.diag(shared_reg)
-            gs = torch.einsum("frs,fr->s", w[..., None] * Js, r) + shared_reg * shared * free.to(dtype)
-        else:
-            Cs = torch.zeros(F, n, 0, dtype=dtype)
-            E = torch.zeros(0, 0, dtype=dtype)
-            gs = torch.zeros(0, dtype=dtype)
-        system = ArrowSystem(D, torch.zeros(max(F - 1, 0), n, n, dtype=dtype), Cs, E, g, gs)
-        improved = False
-        decrease = 0.0
-        for _ in range(8):
-            try:
-                dz, db = solve_arrow(damped(system, damping, 1e-9))
-            except torch.linalg.LinAlgError:
-                damping *= 10.0
-                continue
-            # The step's rotations in canonical vectors (a whole turn moves no joint; only the pose
-            # regulariser, which then measures the real angle, can tell, and it can only drop).
-            new_pose = canonical_rotvec(pose + dz[:, : 3 * B].reshape(F, B, 3))
-            new_trans = trans + dz[:, 3 * B :]
-            new_shared = shared + db if solve_shared else shared
-            new_cost = cost_of(new_pose, new_trans, new_shared)
-            if new_cost < cost:
-                improved = True
-                decrease = (cost - new_cost) / max(cost, 1e-30)
-                pose, trans, shared, cost = new_pose, new_trans, new_shared, new_cost
-                damping = max(damping / 3.0, 1e-9)
-                break
-            damping *= 4.0
-        if not improved or decrease < tolerance:
-            break
-    log.debug("retarget %s: %d iterations, cost %.6g", name, it + 1, cost)
-
+def retarget_targets(
+    body,
+    targets: np.ndarray,
+    glitch: np.ndarray | None,
+    fps: float,
+    *,
+    iterations: int = 60,
+    pose_reg: float = 1e-4,
+    shape_reg: float = 1e-4,
+    offset_reg: float = 0.05,
+    toe_weight: float = 0.5,
+    shape: torch.Tensor | np.ndarray | None = None,
+    fit_shape: bool = True,
+    fit_offsets: bool = True,
+    tolerance: float = 1e-7,
+    pose_first_iterations: int = 20,
+    source: str = "",
+    name: str = "",
+) -> Retargeted:
+    """``retarget`` on camera-frame std17 targets ``(F, 17, 3)`` (NaN = missing) directly."""
+    X_np = np.asarray(targets, dtype=np.float64)
+    problem, start, valid = retargeting_problem(
+        body, X_np, glitch, pose_reg=pose_reg, shape_reg=shape_reg, offset_reg=offset_reg, toe_weight=toe_weight, shape=shape,
+        fit_shape=fit_shape, fit_offsets=fit_offsets, name=name,
+    )  # fmt: skip
+    config = SolverConfig(max_iterations=iterations, relative_tolerance=tolerance, min_diagonal=1e-9, isotropic_damping=0.0)
+    if pose_first_iterations and problem.solve_shared:  # poses first, the shared block held (module docstring)
+        held = replace(problem, solve_shared=False)
+        start, _ = levenberg_marquardt(held, start, replace(config, max_iterations=pose_first_iterations), robust=False)
+    x, report = levenberg_marquardt(problem, start, config, robust=False)
+    log.debug("retarget %s: %d iterations, cost %.6g (%s)", name, len(report.iterations), report.final_energy, report.stop_reason)
+    pose, trans, shared = x
     pose = canonical_rotvec(pose)  # already canonical after every accepted step; kept as the contract
-    kp = rig_keypoints(rig_at(shared, False), pose, trans).numpy()
+    kp = rig_keypoints(problem.rig_at(shared, False), pose, trans).numpy()
     residual = np.linalg.norm(kp - X_np, axis=-1) * 1000.0
+    core = [k for k in range(len(STD17_NAMES)) if k not in TOE_STD17]
     valid = valid & np.isfinite(residual[:, core]).all(-1) & np.isfinite(pose.numpy()).all((1, 2))
+    S = body.shape_dim
     beta = shared[:S]
-    offsets = shared[S:] if fit_offsets else torch.zeros(OFFSET_DIM, dtype=dtype)
+    offsets = shared[S:] if fit_offsets else torch.zeros(OFFSET_DIM, dtype=shared.dtype)
     return Retargeted(
         pose=pose.numpy(),
         shape=beta.numpy(),

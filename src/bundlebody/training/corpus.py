@@ -20,8 +20,9 @@ from bundlebody.motion.retarget import Retargeted, retarget
 
 log = logging.getLogger(__name__)
 
-RETARGET_VERSION = "rt2"
-"""Part of every cache key: bump it when retargeting changes (rt2: canonical rotation vectors, norm <= pi)."""
+RETARGET_VERSION = "rt3"
+"""Part of every cache key: bump it when retargeting changes (rt2: canonical rotation vectors, norm <= pi; rt3: the
+project's one Levenberg-Marquardt loop in place of retargeting's own)."""
 
 MAX_FRAME_RESIDUAL_MM = 40.0  # frames whose mean core-15 residual exceeds this are left out
 
