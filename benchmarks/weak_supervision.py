@@ -14,10 +14,13 @@ engine's own pseudo-labels?
    (every observed frame of every track, no E_norm / inlier selection), ``full`` (root-centred 3D loss as
    well as PA), ``oracle`` (the same pool frames with their true 3D instead of the fit's: the ceiling),
    ``round2`` (the pool re-fitted from the ``p100`` seed-0 lifter, relabelled, fine-tuned again from the
-   base; ``round3`` the same from the ``round2`` seed-0 lifter), ``replay`` (the control: the same fine-tuning with the pseudo-label terms weighted 0, so what
-   the pseudo-labels add is ``p100`` against ``replay``, not against the base), ``half`` / ``quarter``
-   (``p100`` with the pseudo-label weights at 0.5 / 0.25), ``round2half`` / ``round3half`` (round 2's / 3's
-   labels at 0.5).
+   base; ``round3`` the same from the ``round2`` seed-0 lifter), ``replay`` (the control: the same
+   fine-tuning with the pseudo-label terms weighted 0, so what the pseudo-labels add is ``p100`` against
+   ``replay``, not against the base), ``half`` / ``quarter`` (``p100`` with the pseudo-label weights at
+   0.5 / 0.25), ``halfreplay`` (0.5 with 512 mocap samples per step instead of 256), ``round2half`` /
+   ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
+   ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
+   ``round2quarterreplay`` (at 0.25 with 512).
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
    does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
@@ -63,16 +66,30 @@ TRAIN_ROWS = {
     "oracle": None,  # this script's own fine-tuning on the truth
     "replay": None,  # the same fine-tuning with the pseudo-label terms weighted 0 (mocap replay only): the control
     "half": None,  # p100 with both pseudo-label weights 0.5 (the trade between the pool domain and the rest)
+    "halfreplay": None,  # half with twice the mocap samples per step
     "quarter": None,  # the same at 0.25
     "round2half": None,  # round2's labels at weight 0.5
     "round3half": None,  # round3's labels at weight 0.5
+    "round2quarter": None,  # round2's labels at weight 0.25
+    "round2replay": None,  # round2's labels at weight 0.5, twice the mocap samples per step (more replay)
+    "round2replay4x": None,  # the same with four times the mocap samples per step
+    "round2quarterreplay": None,  # round2's labels at weight 0.25, twice the mocap samples per step
     "round2": None,  # needs the p100 seed-0 lifter first
     "round3": None,  # needs the round2 seed-0 lifter
 }
 
 
-CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "quarter": 0.25, "round2half": 0.5, "round3half": 0.5}
-"""Rows fine-tuned by this script on the p100 labels with both pseudo-label weights set to this."""
+CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "halfreplay": 0.5, "quarter": 0.25, "round2half": 0.5, "round3half": 0.5, "round2quarter": 0.25,
+                  "round2replay": 0.5, "round2replay4x": 0.5, "round2quarterreplay": 0.25}  # fmt: skip
+"""Rows fine-tuned by this script on the p100 labels (``roundK...``: round K's) with both pseudo-label weights set to this."""
+
+TABLE_MOCAP_BATCH = 256
+"""Synthesised mocap samples per fine-tuning step in the table's rows (next to 256 pseudo-labelled ones): the
+value every row was measured with, kept when ``init train``'s default (``FINETUNE_CONFIG``) moved to 512."""
+
+MOCAP_BATCH = {"halfreplay": 512, "round2replay": 512, "round2replay4x": 1024, "round2quarterreplay": 512}
+"""Rows whose fine-tuning draws this many mocap samples per step instead: the replay's share of each step,
+against forgetting the base's training motion."""
 
 
 def log(message: str) -> None:
@@ -146,7 +163,7 @@ def train_command(work: Path, row: str, seed: int, datasets: list[Path], mocap: 
     if row in CUSTOM_WEIGHTS or row == "oracle":
         return [sys.executable, __file__, "--work", str(work), "--mocap", str(mocap), "_custom", "--row", row, "--seed", str(seed),
                 *sum((["--dataset", str(d)] for d in datasets), [])]  # fmt: skip
-    flags = (TRAIN_ROWS[row] or []) + ["--pseudo-weight", "1"]  # the table's rows: pseudo-label terms at weight 1
+    flags = (TRAIN_ROWS[row] or []) + ["--pseudo-weight", "1", "--batch", str(TABLE_MOCAP_BATCH)]  # the table's rows: weight 1, 256 mocap
     data = [work / f"pool_{row}"] + datasets[1:] if row in ("round2", "round3") else datasets
     return [str(BIN / "bundlebody"), "init", "train", *sum((["--pseudo-labels", str(d)] for d in data), []), *flags,
             "--mocap", str(mocap), "--seed", str(seed), "--out", str(out)]  # fmt: skip
@@ -196,7 +213,7 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
     from bundlebody.training.pseudo_labels import read_pseudo_labels
     from bundlebody.training.lifter import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
 
-    cfg = replace(TrainConfig(threads=1), **FINETUNE_CONFIG, seed=seed)
+    cfg = replace(TrainConfig(threads=1), **{**FINETUNE_CONFIG, "batch": MOCAP_BATCH.get(row, TABLE_MOCAP_BATCH)}, seed=seed)
     if row == "oracle":
         labels, pcfg = oracle_labels(work, datasets, seed), PseudoConfig(w_pa=1.0, w_2d=1.0)
     else:

@@ -856,8 +856,11 @@ class PseudoConfig:
     mirror: float = 0.5  # probability that a pseudo sample is used mirrored
 
 
-FINETUNE_CONFIG = dict(steps=800, batch=256, lr=2e-4, lr_final=1e-5, warmup=50)
-"""``TrainConfig`` changes for fine-tuning (``bundlebody init train --pseudo-labels`` defaults)."""
+FINETUNE_CONFIG = dict(steps=800, batch=512, lr=2e-4, lr_final=1e-5, warmup=50)
+"""``TrainConfig`` changes for fine-tuning (``bundlebody init train --pseudo-labels`` defaults). ``batch``: the
+synthesised mocap samples per step, next to ``PseudoConfig.batch`` pseudo-labelled ones; 512 rather than 256
+made every held-out set better or no worse over 3 seeds, with one round of pseudo-labels and with two (less
+forgetting of the base's training motion; docs/RESULTS.md, 'Weak supervision'), for ~1.3x the time."""
 FINETUNE_SETTINGS: dict[str, tuple[float, int]] | None = None
 """Mocap replay during fine-tuning samples the corpus as the prior does (cmu_daz_retargeted: the first
 150 frames at 10 fps, retargeted once by ``bundlebody prior fit`` and cached) rather than the full-length
