@@ -246,7 +246,7 @@ def main() -> None:
                   f"the baseline): {r['solve_speedup']:.2f}x, largest relative difference {r['solve_max_relative_difference']:.1e}")
     by_T = {r["T"]: r for r in results}
     if 250 in by_T and 1000 in by_T:
-        print(f"LM ms/frame at T=1000 / T=250: {by_T[1000]['lm_ms_per_frame'] / by_T[250]['lm_ms_per_frame']:.2f} (target <= 1.5)")
+        print(f"LM ms/frame at T=1000 / T=250: {by_T[1000]['lm_ms_per_frame'] / by_T[250]['lm_ms_per_frame']:.2f} (issue 17: <= 1.3)")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
 
