@@ -20,7 +20,8 @@ engine's own pseudo-labels?
    0.5 / 0.25), ``halfreplay`` (0.5 with 512 mocap samples per step instead of 256), ``round2half`` /
    ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
    ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
-   ``round2quarterreplay`` (at 0.25 with 512).
+   ``round2quarterreplay`` (at 0.25 with 512), ``round2qrteacher`` (the same with the bone rotations held
+   near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05).
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
    does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
@@ -74,22 +75,27 @@ TRAIN_ROWS = {
     "round2replay": None,  # round2's labels at weight 0.5, twice the mocap samples per step (more replay)
     "round2replay4x": None,  # the same with four times the mocap samples per step
     "round2quarterreplay": None,  # round2's labels at weight 0.25, twice the mocap samples per step
+    "round2qrteacher": None,  # round2quarterreplay with the bone rotations held near the base's on pseudo samples
     "round2": None,  # needs the p100 seed-0 lifter first
     "round3": None,  # needs the round2 seed-0 lifter
 }
 
 
 CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "halfreplay": 0.5, "quarter": 0.25, "round2half": 0.5, "round3half": 0.5, "round2quarter": 0.25,
-                  "round2replay": 0.5, "round2replay4x": 0.5, "round2quarterreplay": 0.25}  # fmt: skip
+                  "round2replay": 0.5, "round2replay4x": 0.5, "round2quarterreplay": 0.25,
+                  "round2qrteacher": 0.25}  # fmt: skip
 """Rows fine-tuned by this script on the p100 labels (``roundK...``: round K's) with both pseudo-label weights set to this."""
 
 TABLE_MOCAP_BATCH = 256
 """Synthesised mocap samples per fine-tuning step in the table's rows (next to 256 pseudo-labelled ones): the
 value every row was measured with, kept when ``init train``'s default (``FINETUNE_CONFIG``) moved to 512."""
 
-MOCAP_BATCH = {"halfreplay": 512, "round2replay": 512, "round2replay4x": 1024, "round2quarterreplay": 512}
+MOCAP_BATCH = {"halfreplay": 512, "round2replay": 512, "round2replay4x": 1024, "round2quarterreplay": 512, "round2qrteacher": 512}
 """Rows whose fine-tuning draws this many mocap samples per step instead: the replay's share of each step,
 against forgetting the base's training motion."""
+
+TEACHER_WEIGHT = {"round2qrteacher": 0.05}
+"""Rows fine-tuned with ``PseudoConfig.w_teacher`` at this (the base training's own rotation-loss weight, ``w_rot``)."""
 
 
 def log(message: str) -> None:
@@ -220,7 +226,7 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
         w = CUSTOM_WEIGHTS[row]
         if row.startswith(("round2", "round3")):
             datasets = [work / f"pool_{row[:6]}", *datasets[1:]]
-        labels, pcfg = read_pseudo_labels(datasets, seed=seed), PseudoConfig(w_pa=w, w_2d=w)
+        labels, pcfg = read_pseudo_labels(datasets, seed=seed), PseudoConfig(w_pa=w, w_2d=w, w_teacher=TEACHER_WEIGHT.get(row, 0.0))
     finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
 
 

@@ -165,6 +165,44 @@ def test_finetuning_lowers_the_pseudo_label_loss(anny64, dataset):
         train.finetune_network(data, pseudo, net, cfg, replace(pcfg, loss="abs"))
 
 
+def test_the_teacher_term_holds_the_rotations_where_the_starting_lifter_put_them(anny64, dataset):
+    """``PseudoConfig.w_teacher``: zero for the teacher itself, positive for another network, its gradient only into
+    the student; fine-tuning with it ends nearer the starting rotations than without it."""
+    import copy
+    from dataclasses import replace
+
+    from bundlebody.training import lifter as train
+
+    labels = read_pseudo_labels(dataset)
+    shapes = torch.tensor([[0.5, 0.2, 0.0, 0.0, 0.0, -0.5], [-0.5, 0.6, 0.3, -0.2, 0.4, 0.3]], dtype=torch.float64)
+    g = torch.Generator().manual_seed(2)
+    R = rotvec_to_rotmat(0.3 * torch.randn(64, 16, 3, generator=g, dtype=torch.float64)).to(torch.float32)
+    data = train.TrainData(R, torch.arange(64) % 2, train.build_anchors(anny64, shapes), 2, {"synthetic": 64})
+    pseudo, data = train.prepare_pseudo_data(anny64, labels, data)
+    everything = torch.arange(len(pseudo.features))
+    pcfg = train.PseudoConfig(batch=32, mirror=0.0, w_teacher=1.0)
+    torch.manual_seed(0)
+    start = LifterNet(64, 1).eval()
+    teacher = copy.deepcopy(start).requires_grad_(False)
+    same = train.pseudo_losses(start, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), teacher)
+    assert float(same["teacher"]) == 0.0
+    torch.manual_seed(1)
+    other = LifterNet(64, 1).eval()
+    terms = train.pseudo_losses(other, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), teacher)
+    assert float(terms["teacher"]) > 0.0
+    terms["teacher"].backward()
+    assert all(p.grad is None for p in teacher.parameters()) and any(p.grad is not None for p in other.parameters())
+
+    cfg = replace(train.TrainConfig(), steps=30, batch=32, lr=2e-3, warmup=2, lr_final=2e-4)
+
+    def drift(weight: float) -> float:
+        net = train.finetune_network(data, pseudo, copy.deepcopy(start).train(), cfg, replace(pcfg, w_teacher=weight))[0]
+        with torch.no_grad():
+            return float(train.pseudo_losses(net, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), teacher)["teacher"])
+
+    assert drift(1.0) < drift(0.0)
+
+
 @pytest.mark.parametrize("victim", ["frames", "clips.parquet"])
 def test_a_table_that_is_not_parquet_is_a_one_line_error(dataset, tmp_path, victim):
     broken = tmp_path / "broken"

@@ -854,6 +854,7 @@ class PseudoConfig:
     w_full: float = 1.0  # only with loss="full"
     w_2d: float = 1.0
     mirror: float = 0.5  # probability that a pseudo sample is used mirrored
+    w_teacher: float = 0.0  # keep the bone rotations near the starting lifter's on pseudo samples (0: off)
 
 
 FINETUNE_CONFIG = dict(steps=800, batch=512, lr=2e-4, lr_final=1e-5, warmup=50)
@@ -899,8 +900,12 @@ def prepare_pseudo_data(body, labels, data: TrainData) -> tuple[PseudoData, Trai
     return pseudo, data
 
 
-def pseudo_losses(net: LifterNet, pseudo: PseudoData, idx: torch.Tensor, anchors: Anchors, pcfg: PseudoConfig, g: torch.Generator) -> dict[str, torch.Tensor]:
-    """The pseudo-label terms of one batch ``idx``: ``pa`` (m), ``2d`` (box), ``full`` (m, root-centred L1)."""
+def pseudo_losses(net: LifterNet, pseudo: PseudoData, idx: torch.Tensor, anchors: Anchors, pcfg: PseudoConfig, g: torch.Generator,
+                  teacher: LifterNet | None = None) -> dict[str, torch.Tensor]:  # fmt: skip
+    """The pseudo-label terms of one batch ``idx``: ``pa`` (m), ``2d`` (box), ``full`` (m, root-centred L1), and with a
+    ``teacher`` (the starting lifter, frozen) ``teacher``: the mean squared Frobenius distance of the non-root bone
+    rotations to the teacher's. The PA keypoint loss leaves what no keypoint sees (a bone's twist) free to drift
+    from where the base put it, off the pose prior's manifold; this term holds it there."""
     from bundlebody.init.lifter import flip_features
     from bundlebody.training.pseudo_labels import pa_keypoint_loss
 
@@ -923,6 +928,11 @@ def pseudo_losses(net: LifterNet, pseudo: PseudoData, idx: torch.Tensor, anchors
     mean = lambda v: (v * w).sum() / denom  # noqa: E731
     terms = {"pa": mean(lpa), "2d": mean(l2d), "full": mean(lfull)}
     terms["total"] = pcfg.w_pa * terms["pa"] + pcfg.w_2d * terms["2d"] + (pcfg.w_full * terms["full"] if pcfg.loss == "full" else 0.0)
+    if teacher is not None:
+        with torch.no_grad():
+            held = teacher(features).rotations[:, 1:]
+        terms["teacher"] = mean((out.rotations[:, 1:] - held).pow(2).sum((-1, -2)).mean(1))
+        terms["total"] = terms["total"] + pcfg.w_teacher * terms["teacher"]
     return terms
 
 
@@ -953,6 +963,11 @@ def finetune_network(
     g = torch.Generator().manual_seed(cfg.seed)
     net.train()
     opt = _optimiser(net, cfg)
+    teacher = None
+    if pcfg.w_teacher > 0:
+        import copy
+
+        teacher = copy.deepcopy(net).eval().requires_grad_(False)
     n, m = len(data.rotations), len(pseudo.features)
     log = _StepLog(cfg.steps, max(1, min(250, cfg.steps // 8)))
     for step in range(cfg.steps):
@@ -962,7 +977,7 @@ def finetune_network(
         with torch.no_grad():
             batch, _, _ = synthesise(data.rotations, data.own_anchor, data.anchors, idx, g, cfg)
         terms = losses(net, batch, data.anchors, cfg)
-        pterms = pseudo_losses(net, pseudo, torch.randint(m, (pcfg.batch,), generator=g), data.anchors, pcfg, g)
+        pterms = pseudo_losses(net, pseudo, torch.randint(m, (pcfg.batch,), generator=g), data.anchors, pcfg, g, teacher)
         total = terms["total"] + pterms["total"]
         opt.zero_grad(set_to_none=True)
         total.backward()
