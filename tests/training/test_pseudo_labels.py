@@ -128,6 +128,17 @@ def test_reads_selected_inlier_frames(dataset, tmp_path):
         read_pseudo_labels(only, selection=False)
 
 
+def _synthetic_training_data(body, labels):
+    """A 64-frame synthetic mocap set on two shape anchors, with ``labels`` prepared beside it."""
+    from bundlebody.training import lifter as train
+
+    shapes = torch.tensor([[0.5, 0.2, 0.0, 0.0, 0.0, -0.5], [-0.5, 0.6, 0.3, -0.2, 0.4, 0.3]], dtype=torch.float64)
+    g = torch.Generator().manual_seed(2)
+    R = rotvec_to_rotmat(0.3 * torch.randn(64, 16, 3, generator=g, dtype=torch.float64)).to(torch.float32)
+    data = train.TrainData(R, torch.arange(64) % 2, train.build_anchors(body, shapes), 2, {"synthetic": 64})
+    return train.prepare_pseudo_data(body, labels, data)
+
+
 def test_finetuning_lowers_the_pseudo_label_loss(anny64, dataset):
     from dataclasses import replace
 
@@ -135,11 +146,7 @@ def test_finetuning_lowers_the_pseudo_label_loss(anny64, dataset):
 
     labels = read_pseudo_labels(dataset)
     cfg = replace(train.TrainConfig(), steps=40, batch=32, lr=2e-3, warmup=2, lr_final=2e-4)
-    shapes = torch.tensor([[0.5, 0.2, 0.0, 0.0, 0.0, -0.5], [-0.5, 0.6, 0.3, -0.2, 0.4, 0.3]], dtype=torch.float64)
-    g = torch.Generator().manual_seed(2)
-    R = rotvec_to_rotmat(0.3 * torch.randn(64, 16, 3, generator=g, dtype=torch.float64)).to(torch.float32)
-    data = train.TrainData(R, torch.arange(64) % 2, train.build_anchors(anny64, shapes), 2, {"synthetic": 64})
-    pseudo, data = train.prepare_pseudo_data(anny64, labels, data)
+    pseudo, data = _synthetic_training_data(anny64, labels)
     assert data.anchors.shapes.shape[0] == 2 + len(labels.tracks)
     pcfg = train.PseudoConfig(batch=32, mirror=0.0)
     everything = torch.arange(len(pseudo.features))
@@ -174,11 +181,7 @@ def test_the_teacher_term_holds_the_rotations_where_the_starting_lifter_put_them
     from bundlebody.training import lifter as train
 
     labels = read_pseudo_labels(dataset)
-    shapes = torch.tensor([[0.5, 0.2, 0.0, 0.0, 0.0, -0.5], [-0.5, 0.6, 0.3, -0.2, 0.4, 0.3]], dtype=torch.float64)
-    g = torch.Generator().manual_seed(2)
-    R = rotvec_to_rotmat(0.3 * torch.randn(64, 16, 3, generator=g, dtype=torch.float64)).to(torch.float32)
-    data = train.TrainData(R, torch.arange(64) % 2, train.build_anchors(anny64, shapes), 2, {"synthetic": 64})
-    pseudo, data = train.prepare_pseudo_data(anny64, labels, data)
+    pseudo, data = _synthetic_training_data(anny64, labels)
     everything = torch.arange(len(pseudo.features))
     pcfg = train.PseudoConfig(batch=32, mirror=0.0, w_teacher=1.0)
     torch.manual_seed(0)
