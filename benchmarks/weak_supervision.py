@@ -21,7 +21,7 @@ engine's own pseudo-labels?
    ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
    ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
    ``round2quarterreplay`` (at 0.25 with 512), ``round2qrteacher`` (the same with the bone rotations held
-   near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05).
+   near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05; ``round2qrteacher01``: 0.01).
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
    does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
@@ -76,6 +76,7 @@ TRAIN_ROWS = {
     "round2replay4x": None,  # the same with four times the mocap samples per step
     "round2quarterreplay": None,  # round2's labels at weight 0.25, twice the mocap samples per step
     "round2qrteacher": None,  # round2quarterreplay with the bone rotations held near the base's on pseudo samples
+    "round2qrteacher01": None,  # the same with the teacher term at 0.01
     "round2": None,  # needs the p100 seed-0 lifter first
     "round3": None,  # needs the round2 seed-0 lifter
 }
@@ -83,18 +84,19 @@ TRAIN_ROWS = {
 
 CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "halfreplay": 0.5, "quarter": 0.25, "round2half": 0.5, "round3half": 0.5, "round2quarter": 0.25,
                   "round2replay": 0.5, "round2replay4x": 0.5, "round2quarterreplay": 0.25,
-                  "round2qrteacher": 0.25}  # fmt: skip
+                  "round2qrteacher": 0.25, "round2qrteacher01": 0.25}  # fmt: skip
 """Rows fine-tuned by this script on the p100 labels (``roundK...``: round K's) with both pseudo-label weights set to this."""
 
 TABLE_MOCAP_BATCH = 256
 """Synthesised mocap samples per fine-tuning step in the table's rows (next to 256 pseudo-labelled ones): the
 value every row was measured with, kept when ``init train``'s default (``FINETUNE_CONFIG``) moved to 512."""
 
-MOCAP_BATCH = {"halfreplay": 512, "round2replay": 512, "round2replay4x": 1024, "round2quarterreplay": 512, "round2qrteacher": 512}
+MOCAP_BATCH = {"halfreplay": 512, "round2replay": 512, "round2replay4x": 1024, "round2quarterreplay": 512, "round2qrteacher": 512,
+               "round2qrteacher01": 512}  # fmt: skip
 """Rows whose fine-tuning draws this many mocap samples per step instead: the replay's share of each step,
 against forgetting the base's training motion."""
 
-TEACHER_WEIGHT = {"round2qrteacher": 0.05}
+TEACHER_WEIGHT = {"round2qrteacher": 0.05, "round2qrteacher01": 0.01}
 """Rows fine-tuned with ``PseudoConfig.w_teacher`` at this (the base training's own rotation-loss weight, ``w_rot``)."""
 
 
