@@ -89,6 +89,9 @@ def test_doctor_names_the_lifter_in_use():
         (["--pseudo-weight", "0"], "--pseudo-weight"),
         (["--pseudo-weight", "nan"], "--pseudo-weight"),
         (["--out", str(default_lifter_path())], "shipped lifter"),
+        (["--batch", "0"], "--batch"),  # an empty batch was a reshape traceback inside the network
+        (["--batch", "100000"], "--batch"),
+        (["--steps", "0"], "--steps"),
     ],
 )
 def test_init_train_refuses_bad_pseudo_label_options(tmp_path, extra, needle):

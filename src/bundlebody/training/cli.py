@@ -83,8 +83,8 @@ def prior_fit(
 def init_train(
     mocap: Optional[Path] = typer.Option(None, "--mocap", help="The shared mocap corpus folder (with index.csv)."),
     out: Path = typer.Option(PACKAGE_DATA / "lifter.pt", "--out", help="The weights file (its .txt provenance goes next to it)."),
-    steps: Optional[int] = typer.Option(None, "--steps", help="Training steps (default: the shipped configuration's)."),
-    batch: Optional[int] = typer.Option(None, "--batch", help="Samples per step (with --pseudo-labels: mocap samples per step, default 512, next to 256 pseudo-labelled ones)."),
+    steps: Optional[int] = typer.Option(None, "--steps", min=1, max=10_000_000, help="Training steps (default: the shipped configuration's)."),
+    batch: Optional[int] = typer.Option(None, "--batch", min=1, max=65_536, help="Samples per step (with --pseudo-labels: mocap samples per step, default 512, next to 256 pseudo-labelled ones)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the network and the data order."),
     threads: int = typer.Option(1, "--threads", min=1, max=2, help="torch threads (1 or 2)."),
     pseudo_labels: Optional[list[Path]] = typer.Option(None, "--pseudo-labels", help="A dataset from `bundlebody dataset build` to fine-tune on (repeat for several): its selected inlier frames, detections as input, bundle-adjusted 3D as target."),
