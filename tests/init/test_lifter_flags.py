@@ -92,6 +92,8 @@ def test_doctor_names_the_lifter_in_use():
         (["--batch", "0"], "--batch"),  # an empty batch was a reshape traceback inside the network
         (["--batch", "100000"], "--batch"),
         (["--steps", "0"], "--steps"),
+        (["--pseudo-teacher", "-1"], "--pseudo-teacher"),
+        (["--pseudo-teacher", "inf"], "--pseudo-teacher"),
     ],
 )
 def test_init_train_refuses_bad_pseudo_label_options(tmp_path, extra, needle):

@@ -91,6 +91,7 @@ def init_train(
     pseudo_fraction: float = typer.Option(1.0, "--pseudo-fraction", help="Use this fraction of the pseudo-labelled frames (seeded)."),
     pseudo_loss: str = typer.Option("pa", "--pseudo-loss", help="pa (Procrustes-aligned 3D only + 2D, the paper's Table 4) | full (also root-centred 3D)."),
     pseudo_weight: float = typer.Option(0.5, "--pseudo-weight", help="Weight of the pseudo-label terms against the mocap replay's (0.5: measured in docs/RESULTS.md, 'Weak supervision')."),
+    pseudo_teacher: float = typer.Option(0.0, "--pseudo-teacher", help="Hold the bone rotations near the starting lifter's on the pseudo-labelled frames with this weight (0: off; measured in docs/RESULTS.md, 'Weak supervision')."),
     no_selection: bool = typer.Option(False, "--no-selection", help="Every stored frame of every track, not just selected inlier frames (needs a dataset built with --keep-rejected)."),
     init_from: Optional[Path] = typer.Option(None, "--init-from", help="Lifter to start from (default with --pseudo-labels: the shipped one; fine-tuning)."),
 ) -> None:
@@ -99,7 +100,7 @@ def init_train(
     _threads(threads)
     if pseudo_labels or init_from is not None:
         _init_finetune(mocap, out, steps, batch, seed, threads, pseudo_labels or [], pseudo_fraction, pseudo_loss, no_selection, init_from,
-                       pseudo_weight)  # fmt: skip
+                       pseudo_weight, pseudo_teacher)  # fmt: skip
         return
     from dataclasses import replace
 
@@ -117,7 +118,8 @@ def init_train(
     typer.echo(json.dumps(summary, indent=1))
 
 
-def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, loss, no_selection, init_from, weight=0.5) -> None:
+def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, loss, no_selection, init_from, weight=0.5,
+                   teacher=0.0) -> None:  # fmt: skip
     """``init train --pseudo-labels``: fine-tuning on pseudo-labels (``bundlebody.training.lifter.finetune_lifter``)."""
     from dataclasses import replace
 
@@ -131,6 +133,8 @@ def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, 
             raise BundleBodyError(f"must be pa or full, got {loss!r}", where="--pseudo-loss")
         if not (math.isfinite(weight) and weight > 0):
             raise BundleBodyError(f"must be a finite positive number, got {weight}", where="--pseudo-weight")
+        if not (math.isfinite(teacher) and teacher >= 0):
+            raise BundleBodyError(f"must be a finite number >= 0, got {teacher}", where="--pseudo-teacher")
         if out.resolve() == (PACKAGE_DATA / "lifter.pt").resolve():
             raise BundleBodyError("fine-tuning does not overwrite the shipped lifter; give --out PATH", where="--out")
         cfg = replace(TrainConfig(threads=threads), **FINETUNE_CONFIG)
@@ -139,9 +143,9 @@ def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, 
         labels = read_pseudo_labels(datasets, selection=not no_selection, fraction=fraction, seed=cfg.seed)
         flags = "".join(f" --pseudo-labels {d}" for d in datasets) + (f" --pseudo-fraction {fraction:g}" if fraction != 1.0 else "")
         flags += (f" --pseudo-loss {loss}" if loss != "pa" else "") + (" --no-selection" if no_selection else "") + f" --pseudo-weight {weight:g}"
-        flags += (f" --init-from {init_from}" if init_from else "") + "".join(f" --{k} {v}" for k, v in changes.items())
+        flags += (f" --pseudo-teacher {teacher:g}" if teacher else "") + (f" --init-from {init_from}" if init_from else "") + "".join(f" --{k} {v}" for k, v in changes.items())
         command = f"bundlebody init train{flags} --out {out}"
-        summary = finetune_lifter(_mocap(mocap), out, labels, cfg, PseudoConfig(loss=loss, w_pa=weight, w_2d=weight, w_full=weight), init_from, progress=lambda m: typer.echo(m),
+        summary = finetune_lifter(_mocap(mocap), out, labels, cfg, PseudoConfig(loss=loss, w_pa=weight, w_2d=weight, w_full=weight, w_teacher=teacher), init_from, progress=lambda m: typer.echo(m),
                                   command=command)  # fmt: skip
     except BundleBodyError as error:
         _fail(error)
