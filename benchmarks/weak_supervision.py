@@ -43,6 +43,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -82,22 +83,36 @@ TRAIN_ROWS = {
 }
 
 
-CUSTOM_WEIGHTS = {"replay": 0.0, "half": 0.5, "halfreplay": 0.5, "quarter": 0.25, "round2half": 0.5, "round3half": 0.5, "round2quarter": 0.25,
-                  "round2replay": 0.5, "round2replay4x": 0.5, "round2quarterreplay": 0.25,
-                  "round2qrteacher": 0.25, "round2qrteacher01": 0.25}  # fmt: skip
-"""Rows fine-tuned by this script on the p100 labels (``roundK...``: round K's) with both pseudo-label weights set to this."""
-
 TABLE_MOCAP_BATCH = 256
 """Synthesised mocap samples per fine-tuning step in the table's rows (next to 256 pseudo-labelled ones): the
 value every row was measured with, kept when ``init train``'s default (``FINETUNE_CONFIG``) moved to 512."""
 
-MOCAP_BATCH = {"halfreplay": 512, "round2replay": 512, "round2replay4x": 1024, "round2quarterreplay": 512, "round2qrteacher": 512,
-               "round2qrteacher01": 512}  # fmt: skip
-"""Rows whose fine-tuning draws this many mocap samples per step instead: the replay's share of each step,
-against forgetting the base's training motion."""
 
-TEACHER_WEIGHT = {"round2qrteacher": 0.05, "round2qrteacher01": 0.01}
-"""Rows fine-tuned with ``PseudoConfig.w_teacher`` at this (the base training's own rotation-loss weight, ``w_rot``)."""
+@dataclass(frozen=True)
+class CustomRow:
+    """A row this script fine-tunes itself: on the p100 labels (``roundK...`` rows: round K's), both pseudo-label
+    weights at ``weight``, ``mocap_batch`` synthesised mocap samples per step (more replay: less forgetting of the
+    base's training motion), ``teacher`` as ``PseudoConfig.w_teacher`` (0.05: the base training's ``w_rot``)."""
+
+    weight: float
+    mocap_batch: int = TABLE_MOCAP_BATCH
+    teacher: float = 0.0
+
+
+CUSTOM_ROWS = {
+    "replay": CustomRow(0.0),
+    "half": CustomRow(0.5),
+    "halfreplay": CustomRow(0.5, 512),
+    "quarter": CustomRow(0.25),
+    "round2half": CustomRow(0.5),
+    "round3half": CustomRow(0.5),
+    "round2quarter": CustomRow(0.25),
+    "round2replay": CustomRow(0.5, 512),
+    "round2replay4x": CustomRow(0.5, 1024),
+    "round2quarterreplay": CustomRow(0.25, 512),
+    "round2qrteacher": CustomRow(0.25, 512, 0.05),
+    "round2qrteacher01": CustomRow(0.25, 512, 0.01),
+}
 
 
 def log(message: str) -> None:
@@ -168,7 +183,7 @@ def lifter_path(work: Path, row: str, seed: int) -> Path:
 
 def train_command(work: Path, row: str, seed: int, datasets: list[Path], mocap: Path) -> list[str]:
     out = lifter_path(work, row, seed)
-    if row in CUSTOM_WEIGHTS or row == "oracle":
+    if row in CUSTOM_ROWS or row == "oracle":
         return [sys.executable, __file__, "--work", str(work), "--mocap", str(mocap), "_custom", "--row", row, "--seed", str(seed),
                 *sum((["--dataset", str(d)] for d in datasets), [])]  # fmt: skip
     flags = (TRAIN_ROWS[row] or []) + ["--pseudo-weight", "1", "--batch", str(TABLE_MOCAP_BATCH)]  # the table's rows: weight 1, 256 mocap
@@ -214,21 +229,22 @@ def oracle_labels(work: Path, datasets: list[Path], seed: int):
 
 def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Path]) -> None:
     """``oracle``: the pool's true 3D as labels; ``replay`` / ``half`` / ``quarter``: the p100 labels with both
-    pseudo-label weights at ``CUSTOM_WEIGHTS[row]`` (replay, weight 0: only the mocap replay and the
+    pseudo-label weights at ``CUSTOM_ROWS[row].weight`` (replay, weight 0: only the mocap replay and the
     fine-tuning schedule act, so what the pseudo-labels add is p100 - replay)."""
     from dataclasses import replace
 
     from bundlebody.training.pseudo_labels import read_pseudo_labels
     from bundlebody.training.lifter import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
 
-    cfg = replace(TrainConfig(threads=1), **{**FINETUNE_CONFIG, "batch": MOCAP_BATCH.get(row, TABLE_MOCAP_BATCH)}, seed=seed)
+    custom = CUSTOM_ROWS.get(row, CustomRow(1.0))  # the oracle: weight 1, the table's batch
+    cfg = replace(TrainConfig(threads=1), **{**FINETUNE_CONFIG, "batch": custom.mocap_batch}, seed=seed)
     if row == "oracle":
         labels, pcfg = oracle_labels(work, datasets, seed), PseudoConfig(w_pa=1.0, w_2d=1.0)
     else:
-        w = CUSTOM_WEIGHTS[row]
         if row.startswith(("round2", "round3")):
             datasets = [work / f"pool_{row[:6]}", *datasets[1:]]
-        labels, pcfg = read_pseudo_labels(datasets, seed=seed), PseudoConfig(w_pa=w, w_2d=w, w_teacher=TEACHER_WEIGHT.get(row, 0.0))
+        labels = read_pseudo_labels(datasets, seed=seed)
+        pcfg = PseudoConfig(w_pa=custom.weight, w_2d=custom.weight, w_teacher=custom.teacher)
     finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
 
 
@@ -419,7 +435,7 @@ def main() -> None:
     p.add_argument("--stop-after", choices=["pool", "build", "train", "eval"], default=None)
     sub = p.add_subparsers(dest="internal")
     o = sub.add_parser("_custom")
-    o.add_argument("--row", choices=["oracle", *CUSTOM_WEIGHTS], required=True)
+    o.add_argument("--row", choices=["oracle", *CUSTOM_ROWS], required=True)
     o.add_argument("--seed", type=int, required=True)
     o.add_argument("--dataset", type=Path, action="append", default=[])
     a = p.parse_args()

@@ -174,7 +174,7 @@ def test_pose_first_stage_holds_the_shared_block(anny32):
 
     problem, start, _ = _problem(anny32, frames=6, seed=3)
     start = (start[0], start[1], start[2] + 0.1)  # a shared block away from its optimum
-    (pose, trans, shared), report = levenberg_marquardt(replace(problem, solve_shared=False), start, SolverConfig(max_iterations=10), robust=False)
+    (pose, trans, shared), report = levenberg_marquardt(replace(problem, free=torch.zeros_like(problem.free)), start, SolverConfig(max_iterations=10), robust=False)
     assert torch.equal(shared, start[2])
     assert not torch.equal(pose, start[0]) and report.final_energy < report.initial_energy
     motion, _ = _synthetic_motion(anny32, frames=6, seed=3)

@@ -51,6 +51,9 @@ log = logging.getLogger(__name__)
 TOE_STD17: tuple[int, ...] = (4, 8)
 """std17 indices of the toes (Anny's feet are not optimised, so these fit worst)."""
 
+NON_TOE_STD17: tuple[int, ...] = tuple(k for k in range(len(STD17_NAMES)) if k not in TOE_STD17)
+"""Every std17 joint but the toes: a frame is valid when all of these are finite."""
+
 CORE15_STD17: tuple[int, ...] = tuple(sorted(set(LIMB12_STD17) | {0, 9, 10}))
 """The 12 limb joints plus pelvis, neck base and head: the joints the retargeting target is set on."""
 
@@ -298,21 +301,30 @@ def retarget(
             shape and offsets held at their start (0: everything from the start).
     """
     X_np, glitch, out_fps = camera_targets(motion, fps, max_frames)
-    return retarget_targets(
-        body,
-        X_np,
-        glitch,
-        out_fps,
-        iterations=iterations,
-        pose_reg=pose_reg,
-        shape_reg=shape_reg,
-        offset_reg=offset_reg,
-        toe_weight=toe_weight,
-        shape=shape,
-        fit_shape=fit_shape,
-        fit_offsets=fit_offsets,
-        tolerance=tolerance,
-        pose_first_iterations=pose_first_iterations,
+    problem, start, valid = retargeting_problem(
+        body, X_np, glitch, pose_reg=pose_reg, shape_reg=shape_reg, offset_reg=offset_reg, toe_weight=toe_weight, shape=shape,
+        fit_shape=fit_shape, fit_offsets=fit_offsets, name=motion.name,
+    )  # fmt: skip
+    config = SolverConfig(max_iterations=iterations, relative_tolerance=tolerance, min_diagonal=1e-9, isotropic_damping=0.0)
+    if pose_first_iterations and problem.solve_shared:  # poses first, the shared block held (module docstring)
+        held = replace(problem, free=torch.zeros_like(problem.free))
+        start, _ = levenberg_marquardt(held, start, replace(config, max_iterations=pose_first_iterations), robust=False)
+    (pose, trans, shared), report = levenberg_marquardt(problem, start, config, robust=False)
+    log.debug("retarget %s: %d iterations, cost %.6g (%s)", motion.name, len(report.iterations), report.final_energy, report.stop_reason)
+    pose = canonical_rotvec(pose)  # already canonical after every accepted step; kept as the contract
+    kp = rig_keypoints(problem.rig_at(shared, False), pose, trans).numpy()
+    residual = np.linalg.norm(kp - X_np, axis=-1) * 1000.0
+    valid = valid & np.isfinite(residual[:, list(NON_TOE_STD17)]).all(-1) & np.isfinite(pose.numpy()).all((1, 2))
+    S = body.shape_dim
+    offsets = shared[S:] if fit_offsets else torch.zeros(OFFSET_DIM, dtype=shared.dtype)
+    return Retargeted(
+        pose=pose.numpy(),
+        shape=shared[:S].numpy(),
+        translation=trans.numpy(),
+        joint_offsets=offsets.numpy(),
+        residual_mm=residual,
+        valid=valid,
+        fps=float(out_fps),
         source=motion.source,
         name=motion.name,
     )
@@ -336,8 +348,11 @@ class _RetargetLeastSquares:
     weights: torch.Tensor  # (F, 51) per residual row
     reg: torch.Tensor  # (n,) Tikhonov weights on z_t
     shared_reg: torch.Tensor  # (P,) on the shared block
-    free: torch.Tensor  # (P,) bool: the shared unknowns that move
-    solve_shared: bool
+    free: torch.Tensor  # (P,) bool: the shared unknowns that move (none: the shared block is held)
+
+    @property
+    def solve_shared(self) -> bool:
+        return bool(self.free.any())
 
     def frame_costs(self, x) -> torch.Tensor:
         """``(F,)`` each frame's share of the energy: its joints' weighted squared residuals and its own
@@ -374,11 +389,11 @@ class _RetargetLeastSquares:
         D = Jf.transpose(1, 2) @ wJ + torch.diag(self.reg)
         g = torch.einsum("fri,fr->fi", wJ, r) + self.reg * z
         if self.solve_shared:
-            P = shared.shape[0]
-            Js = jac.d_shape.reshape(F, -1, P) * self.free.to(dtype)  # fixed shape: zero columns
+            free = self.free.to(dtype)
+            Js = jac.d_shape.reshape(F, -1, shared.shape[0]) * free  # fixed shape: zero columns
             Cs = wJ.transpose(1, 2) @ Js
             E = torch.einsum("fri,frj->ij", w[..., None] * Js, Js) + torch.diag(self.shared_reg)
-            gs = torch.einsum("frs,fr->s", w[..., None] * Js, r) + self.shared_reg * shared * self.free.to(dtype)
+            gs = torch.einsum("frs,fr->s", w[..., None] * Js, r) + self.shared_reg * shared * free
         else:
             Cs, E, gs = torch.zeros(F, n, 0, dtype=dtype), torch.zeros(0, 0, dtype=dtype), torch.zeros(0, dtype=dtype)
         system = ArrowSystem(2 * D, torch.zeros(max(F - 1, 0), n, n, dtype=dtype), 2 * Cs, 2 * E, 2 * g, 2 * gs)
@@ -418,8 +433,7 @@ def retargeting_problem(
         raise BundleBodyError(f"targets must be (F, 17, 3), got {X_np.shape}", where=name or None)
     glitch = np.zeros(F, dtype=bool) if glitch is None else np.asarray(glitch, dtype=bool)
     finite = np.isfinite(X_np).all(-1)  # (F, 17)
-    core = [k for k in range(len(STD17_NAMES)) if k not in TOE_STD17]
-    valid = ~glitch & finite[:, core].all(-1)
+    valid = ~glitch & finite[:, list(NON_TOE_STD17)].all(-1)
     joint_w = np.ones(len(STD17_NAMES))
     joint_w[list(TOE_STD17)] = toe_weight
     W_np = np.where(finite & valid[:, None], joint_w[None], 0.0)
@@ -462,61 +476,5 @@ def retargeting_problem(
     reg = torch.full((n,), pose_reg, dtype=dtype)
     reg[:3] = 1e-9  # root rotation and translation: only enough to keep empty frames definite
     reg[3 * B :] = 1e-9
-    subtree = subtree_matrix(rig0.parents)
-    solve_shared = bool(free.any())
-
-    problem = _RetargetLeastSquares(rig_at, subtree, X, w, reg, shared_reg, free, solve_shared)
+    problem = _RetargetLeastSquares(rig_at, subtree_matrix(rig0.parents), X, w, reg, shared_reg, free)
     return problem, (pose, trans, shared), valid
-
-
-def retarget_targets(
-    body,
-    targets: np.ndarray,
-    glitch: np.ndarray | None,
-    fps: float,
-    *,
-    iterations: int = 60,
-    pose_reg: float = 1e-4,
-    shape_reg: float = 1e-4,
-    offset_reg: float = 0.05,
-    toe_weight: float = 0.5,
-    shape: torch.Tensor | np.ndarray | None = None,
-    fit_shape: bool = True,
-    fit_offsets: bool = True,
-    tolerance: float = 1e-7,
-    pose_first_iterations: int = 20,
-    source: str = "",
-    name: str = "",
-) -> Retargeted:
-    """``retarget`` on camera-frame std17 targets ``(F, 17, 3)`` (NaN = missing) directly."""
-    X_np = np.asarray(targets, dtype=np.float64)
-    problem, start, valid = retargeting_problem(
-        body, X_np, glitch, pose_reg=pose_reg, shape_reg=shape_reg, offset_reg=offset_reg, toe_weight=toe_weight, shape=shape,
-        fit_shape=fit_shape, fit_offsets=fit_offsets, name=name,
-    )  # fmt: skip
-    config = SolverConfig(max_iterations=iterations, relative_tolerance=tolerance, min_diagonal=1e-9, isotropic_damping=0.0)
-    if pose_first_iterations and problem.solve_shared:  # poses first, the shared block held (module docstring)
-        held = replace(problem, solve_shared=False)
-        start, _ = levenberg_marquardt(held, start, replace(config, max_iterations=pose_first_iterations), robust=False)
-    x, report = levenberg_marquardt(problem, start, config, robust=False)
-    log.debug("retarget %s: %d iterations, cost %.6g (%s)", name, len(report.iterations), report.final_energy, report.stop_reason)
-    pose, trans, shared = x
-    pose = canonical_rotvec(pose)  # already canonical after every accepted step; kept as the contract
-    kp = rig_keypoints(problem.rig_at(shared, False), pose, trans).numpy()
-    residual = np.linalg.norm(kp - X_np, axis=-1) * 1000.0
-    core = [k for k in range(len(STD17_NAMES)) if k not in TOE_STD17]
-    valid = valid & np.isfinite(residual[:, core]).all(-1) & np.isfinite(pose.numpy()).all((1, 2))
-    S = body.shape_dim
-    beta = shared[:S]
-    offsets = shared[S:] if fit_offsets else torch.zeros(OFFSET_DIM, dtype=shared.dtype)
-    return Retargeted(
-        pose=pose.numpy(),
-        shape=beta.numpy(),
-        translation=trans.numpy(),
-        joint_offsets=offsets.numpy(),
-        residual_mm=residual,
-        valid=valid,
-        fps=float(fps),
-        source=source,
-        name=name,
-    )
