@@ -113,7 +113,9 @@ def _spy_fits(monkeypatch):
 
     def spy(*args, **kwargs):
         calls.append(kwargs)
-        return real(*args, **kwargs)
+        fit = real(*args, **kwargs)
+        kwargs["fit"] = fit  # tracks are fitted side by side: calls come in any order, matched by their fit
+        return fit
 
     monkeypatch.setattr(module, "fit_keypoints", spy)
     return calls
@@ -143,7 +145,7 @@ def test_the_robust_energy_gets_every_candidate_detection_and_initialisation(ann
     calls = _spy_fits(monkeypatch)
     fits = fit_people(_with_bystander(), (640.0, 480.0), anny32, PRESETS["kinetics"], FAST, focal_px=640.0, min_track_length=5)
     a = next(i for i, f in enumerate(fits) if f.first_frame == 0 and f.fit.frames == 24)
-    call = calls[a]
+    call = next(c for c in calls if c["fit"] is fits[a].fit)
     cand = call["candidates"]
     assert cand is not None and cand.shape[0] == 24
     seen = (cand[..., 2] > 0).any(-1).sum(1)  # detections offered per frame: A itself, plus the passer-by on 18-21
@@ -180,3 +182,49 @@ def test_e_i_inner_min_takes_the_nearest_initialisation_only_where_it_exists(ann
     assert float(e.initialisation_untruncated[near].abs().max()) < 1e-9  # matched to the exact estimate
     assert float(e.initialisation_untruncated[far].min()) > 1e-3  # still measured from the bent own estimate
     torch.testing.assert_close(e.init_3d[far], problem.keypoints_3d_init[far])
+
+
+def test_tracks_fitted_side_by_side_give_the_same_fits_in_track_order(people, anny32):
+    sequence, serial = people
+    parallel = fit_people(sequence, (640.0, 480.0), anny32, PRESETS["h36m"], FAST, focal_px=640.0, min_track_length=5, workers=2)
+    one = fit_people(sequence, (640.0, 480.0), anny32, PRESETS["h36m"], FAST, focal_px=640.0, min_track_length=5, workers=1)
+    for fits in (parallel, one):
+        assert [f.id for f in fits] == [f.id for f in serial]
+        for a, b in zip(fits, serial):
+            for name in ("pose", "shape", "camera"):
+                np.testing.assert_array_equal(getattr(a.fit.params, name).numpy(), getattr(b.fit.params, name).numpy())
+            assert a.row == b.row
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_map_tracks_reports_progress_and_raises_the_first_failing_track_in_track_order(workers):
+    import threading
+    import time
+
+    from bundlebody.errors import BundleBodyError
+    from bundlebody.fit_video import _map_tracks
+
+    done, started, gate = [], [], threading.Event()
+
+    def fit(number):
+        started.append(number)
+        if number == 3:
+            gate.set()
+            raise BundleBodyError("track 3 failed")
+        if number == 1:
+            gate.wait(5)  # fails after track 3 has failed, but comes first
+            time.sleep(0.3)
+            raise BundleBodyError("track 1 failed")
+        time.sleep(0.3 if number > 3 else 0.0)
+        return number
+
+    assert _map_tracks(lambda n: n * 10, 4, workers, done.append, sizes=[1, 5, 2, 9]) == [0, 10, 20, 30]
+    assert done == [0, 1, 2, 3, 4]
+    if workers == 2:
+        with pytest.raises(BundleBodyError, match="track 1 failed"):
+            _map_tracks(fit, 6, workers, lambda d: None, sizes=[6, 5, 4, 3, 2, 1])
+        assert 5 not in started  # once a fit has failed, no new one starts (4 had: its thread was free first)
+    else:
+        with pytest.raises(BundleBodyError, match="track 1 failed"):
+            _map_tracks(fit, 6, workers, lambda d: None)
+        assert started == [0, 1]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -42,6 +42,12 @@ def inlier_frames(fit: Fit) -> np.ndarray:
     from bundlebody.dataset.selection import inlier_mask
 
     return inlier_mask(fit.keypoints_2d.numpy(), fit.observed_2d.numpy(), fit.image_size, fit.weights)
+
+
+FIT_WORKERS = 2
+"""Tracks bundle-adjusted side by side (threads: the solver's tensor and LAPACK work releases the GIL, and each
+track's fit is independent of the others', so the fits are the same for any number): both cores of the reference
+machine. The data engine, which already runs one clip per core, uses one."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,7 @@ def fit_people(
     status: Callable[[str, int, int], None] | None = None,
     timings: dict[str, float] | None = None,
     solver: str = "lm",
+    workers: int = FIT_WORKERS,
 ) -> list[TrackFit]:
     """Track every person of sequence and bundle-adjust each track; writes nothing.
 
@@ -98,7 +105,8 @@ def fit_people(
     ``image_size`` (width, height) px; ``focal_px``: a perspective camera's focal length px (None: weak
     perspective); ``initialise(body, keypoints (T, 17, 3)) -> BodyParams`` defaults to the shipped lifter;
     ``status("fit", done, total)`` reports progress per track; ``timings``, if given, gets ``track_s`` and
-    ``fit_s`` (seconds); ``solver``: ``lm`` | ``lbfgs`` | ``none`` (:func:`bundlebody.fitting.fit_keypoints`).
+    ``fit_s`` (seconds); ``solver``: ``lm`` | ``lbfgs`` | ``none`` (:func:`bundlebody.fitting.fit_keypoints`);
+    ``workers``: tracks fitted side by side (:data:`FIT_WORKERS`; the fits do not depend on it).
     """
     from bundlebody.video.track import candidate_detections, gap_frames, track_keypoints, track_people
 
@@ -117,9 +125,9 @@ def fit_people(
     t0 = time.perf_counter()
     if initialise is None and tracks:
         from bundlebody.init.lifter import lifter_initialisation as initialise
-    people: list[TrackFit] = []
-    for number, track in enumerate(tracks):
-        report("fit", number, len(tracks))
+
+    def fit_track(number: int) -> TrackFit:
+        track = tracks[number]
         span = slice(track.first, track.last + 1)
         observed = track.indices[span] >= 0
         keypoints = torch.from_numpy(track_keypoints(sequence, track)[span]).to(torch.float64)
@@ -151,10 +159,44 @@ def fit_people(
             "inlier_mask": inliers.astype(int).tolist(),
             "fits": str(Path("tracks") / f"{number}" / "fits.npz"),
         }
-        people.append(TrackFit(id=number, track=track, first_frame=int(track.first), fit=fit, observed=observed, inliers=inliers, row=row))
-    report("fit", len(tracks), len(tracks))
+        return TrackFit(id=number, track=track, first_frame=int(track.first), fit=fit, observed=observed, inliers=inliers, row=row)
+
+    people = _map_tracks(fit_track, len(tracks), workers, lambda done: report("fit", done, len(tracks)),
+                         [t.last + 1 - t.first for t in tracks])  # fmt: skip
     timings["fit_s"] = time.perf_counter() - t0
     return people
+
+
+def _map_tracks(fit_track: Callable[[int], TrackFit], count: int, workers: int, progress: Callable[[int], None],
+                sizes: Sequence[int] | None = None) -> list[TrackFit]:  # fmt: skip
+    """``[fit_track(i) for i in range(count)]``, on up to ``workers`` threads, the largest ``sizes`` (frames)
+    started first so the threads end together; ``progress(done)`` after each. The first failing track (in track
+    order) raises its error, once every started fit has ended."""
+    progress(0)
+    if workers <= 1 or count <= 1:
+        people = []
+        for number in range(count):
+            people.append(fit_track(number))
+            progress(number + 1)
+        return people
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    with ThreadPoolExecutor(min(workers, count), thread_name_prefix="fit") as pool:
+        order = sorted(range(count), key=lambda i: -(sizes[i] if sizes is not None else 0))
+        started = {number: pool.submit(fit_track, number) for number in order}
+        futures = [started[number] for number in range(count)]
+        try:
+            for done, future in enumerate(as_completed(futures), 1):
+                if future.exception() is not None:
+                    break  # no new fit starts; the running ones end
+                progress(done)
+        finally:  # also on an interrupt: the fits not yet started never start
+            for future in futures:
+                future.cancel()
+    failed = [f.exception() for f in futures if not f.cancelled() and f.exception() is not None]
+    if failed:
+        raise failed[0]
+    return [future.result() for future in futures]
 
 
 def _other_initialisations(body: BodyModel, initialise: Callable, offered: np.ndarray, own: np.ndarray):

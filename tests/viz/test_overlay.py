@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from synthetic_people import person
 
@@ -58,3 +59,36 @@ def test_the_overlay_is_drawn_at_its_output_size_with_the_skeleton_scaled(tmp_pa
     render_overlay(video, out, tmp_path / "s.png", [points], [np.ones(6, bool)], fps=10, max_side=4000)
     with av.open(str(out)) as container:
         assert container.streams.video[0].codec_context.width == 640  # never scaled up
+
+
+def test_every_frame_reaches_the_encoder_thread_in_order_and_its_error_stops_the_overlay(tmp_path, monkeypatch):
+    """Frames are encoded on a thread of their own: all of them, in order, flushed at the end; an encoder error
+    is raised in the drawing loop and leaves no overlay behind (nor a temporary file)."""
+    from synthetic_people import write_video
+
+    from bundlebody.video.decode import iter_frames
+    from bundlebody.viz import overlay
+
+    video = write_video(tmp_path / "v.mp4", 12, size=(64, 48))
+    out = tmp_path / "o.mp4"
+    points = np.repeat(person(32, 26)[None, :, :2] / 10, 12, 0)
+    overlay.render_overlay(video, out, tmp_path / "s.png", [points], [np.ones(12, bool)], fps=10)
+    assert len(list(iter_frames(out))) == 12
+
+    class Failing:
+        def __init__(self, stream):
+            self.stream, self.frames = stream, 0
+
+        def encode(self, frame=None):
+            self.frames += frame is not None
+            if self.frames == 5:
+                raise RuntimeError("disk full while encoding")
+            return self.stream.encode(frame)
+
+    real = overlay._video_stream
+    monkeypatch.setattr(overlay, "_video_stream", lambda *a, **k: Failing(real(*a, **k)))
+    broken = tmp_path / "broken.mp4"
+    with pytest.raises(RuntimeError, match="disk full while encoding"):
+        overlay.render_overlay(video, broken, tmp_path / "s2.png", [points], [np.ones(12, bool)], fps=10)
+    assert not broken.exists() and not (tmp_path / "s2.png").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".broken")]

@@ -110,3 +110,25 @@ def test_the_nearer_body_covers_the_farther_in_either_order_and_gaps_are_hatched
     assert row.max() - row.min() > 60  # stripes: alternating strong and faint
     assert (row < solid[15, 13:27, 0]).all()  # and fainter than an observed frame everywhere
     np.testing.assert_array_equal(draw_meshes(image, []), image)
+
+
+def test_only_the_bodies_window_is_drawn_and_it_matches_a_larger_image_pixel_for_pixel():
+    """draw_meshes rasterises only the bodies' bounding window: bodies cut by the image's edges (left, right,
+    top, bottom), one hatched, must look exactly as the same bodies drawn on an image padded by 8 px on every
+    side (where nothing is cut; the hatching keeps its phase: x + y moves by 16) and cropped back."""
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 255, size=(30, 40, 3), dtype=np.uint8)
+    meshes = [flat_mesh((2, 15), 6.3, 3.0, (255, 0, 0)), flat_mesh((37.5, 27.2), 5.1, 4.0, (0, 0, 255), observed=False),
+              flat_mesh((20.25, 1.7), 4.4, 5.0, (0, 200, 0))]  # fmt: skip
+    pad = 8
+    padded = np.zeros((30 + 2 * pad, 40 + 2 * pad, 3), np.uint8)
+    padded[pad:-pad, pad:-pad] = image
+    shifted = [ScreenMesh(m.points + [pad, pad, 0.0], m.normals, m.faces, m.colour, m.observed) for m in meshes]
+    out = draw_meshes(image, meshes)
+    np.testing.assert_array_equal(out, draw_meshes(padded, shifted)[pad:-pad, pad:-pad])
+    assert (out != image).any(axis=2).sum() > 200  # something was drawn
+    off_screen = [flat_mesh((-50, 15), 6.3, 3.0, (255, 0, 0)), flat_mesh((20, 15), 6.3, -3.0, (255, 0, 0))]
+    np.testing.assert_array_equal(draw_meshes(image, off_screen[:1]), image)  # entirely outside: nothing
+    nan = ScreenMesh(np.full((8, 3), np.nan), meshes[0].normals, meshes[0].faces, (1, 2, 3))
+    np.testing.assert_array_equal(draw_meshes(image, [nan]), image)
+    np.testing.assert_array_equal(draw_meshes(image, off_screen[1:]), image)  # behind the camera

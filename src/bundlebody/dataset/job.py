@@ -194,7 +194,8 @@ def _run_clip(clip: Clip, settings: BuildSettings, began: float) -> ClipResult:
         initialise = functools.partial(lifter_initialisation, path=settings.lifter)
     timings: dict[str, float] = {}
     people = fit_people(sequence, image_size, body, settings.weights, settings.solver, prior, settings.preset,
-                        min_track_length=settings.min_track_length, initialise=initialise, focal_px=focal_px, timings=timings)
+                        min_track_length=settings.min_track_length, initialise=initialise, focal_px=focal_px, timings=timings,
+                        workers=1)  # fmt: skip  # the engine already runs one clip per core
     if not people:
         row.update(reason="no people", track_s=timings.get("track_s", 0.0), total_s=time.perf_counter() - began)
         return ClipResult(key=key, clip_rows=[row])

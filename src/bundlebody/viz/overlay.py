@@ -136,8 +136,7 @@ def render_overlay(
     tmp = out_video.with_name(f".{out_video.name}.{os.getpid()}.tmp.mp4")
     out_video.parent.mkdir(parents=True, exist_ok=True)
     try:
-        with av.open(str(tmp), "w") as container:
-            stream = _video_stream(container, fps, width, height, preset)
+        with av.open(str(tmp), "w") as container, _Encoder(container, _video_stream(container, fps, width, height, preset)) as encoder:
             decoded = iter_frames(video, size=size if scale < 1.0 else None)  # scaled as it is decoded
             for t, frame in enumerate(prefetched(decoded)):  # decoded on a thread of its own
                 if T and t >= T:
@@ -149,20 +148,78 @@ def render_overlay(
                 if skeleton_drawn:
                     skeletons = [None if k is None else k * scale for k in skeletons]
                     drawn = draw_skeletons(drawn, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)), observed=seen)
-                drawn = drawn[:height, :width]
-                for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(drawn), format="rgb24")):
-                    container.mux(packet)
+                drawn = np.ascontiguousarray(drawn[:height, :width])
+                encoder.put(drawn)  # encoded on a thread of its own while the next frame is drawn
                 if t in wanted:
                     thumbs.append(_thumbnail(drawn, 360))
                 if progress is not None:
                     progress(t)
-            for packet in stream.encode():
-                container.mux(packet)
         os.replace(tmp, out_video)
     finally:
         if tmp.exists():
             tmp.unlink()
     atomic_write_bytes(out_sheet, _sheet_png(thumbs))
+
+
+class _Encoder:
+    """Encodes and muxes RGB frames into ``stream`` of ``container`` on a thread of its own (x264 and the colour
+    conversion release the GIL), so encoding overlaps the drawing of the next frames; at most ``depth`` frames
+    wait. A context manager: leaving it normally flushes the encoder and waits for the thread; an error in the
+    thread is raised at the next :meth:`put` or on leaving; leaving on an error stops the thread unflushed."""
+
+    def __init__(self, container, stream, depth: int = 4) -> None:
+        import queue
+        import threading
+
+        self._container, self._stream = container, stream
+        self._frames: queue.Queue = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="encode", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import av
+
+        try:
+            while True:
+                frame = self._frames.get()
+                if frame is None:  # the end: flush
+                    packets = self._stream.encode()
+                elif frame is False:  # abandoned
+                    return
+                else:
+                    packets = self._stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24"))
+                for packet in packets:
+                    self._container.mux(packet)
+                if frame is None:
+                    return
+        except BaseException as error:  # raised in the drawing thread
+            self._error = error
+
+    def _send(self, item) -> None:
+        import queue
+
+        while self._thread.is_alive():
+            try:
+                self._frames.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def put(self, frame: np.ndarray) -> None:
+        """Queue one ``(H, W, 3)`` uint8 RGB frame (not to be changed afterwards)."""
+        if self._error is not None:
+            raise self._error
+        self._send(frame)
+
+    def __enter__(self) -> "_Encoder":
+        return self
+
+    def __exit__(self, kind, error, trace) -> None:
+        self._send(None if kind is None else False)
+        self._thread.join()
+        if kind is None and self._error is not None:
+            raise self._error
 
 
 def _video_stream(container, fps: float, width: int, height: int, preset: str | None = None):
@@ -198,5 +255,5 @@ def _sheet_png(thumbs: list[np.ndarray], columns: int = 4) -> bytes:
         r, c = divmod(i, columns)
         sheet[r * h : r * h + t.shape[0], c * w : c * w + t.shape[1]] = t
     buffer = io.BytesIO()
-    Image.fromarray(sheet).save(buffer, format="PNG")
+    Image.fromarray(sheet).save(buffer, format="PNG", compress_level=1)  # 4x faster than the default 6, ~15% larger
     return buffer.getvalue()

@@ -141,9 +141,10 @@ class ScreenMesh:
 
 
 @numba.njit(cache=True, nogil=True)
-def _composite(out, face, wb, wc, faces, normals, mesh_of_vertex, tint, observed, width, opacity, gap_on, gap_off,
+def _composite(out, face, wb, wc, faces, normals, mesh_of_vertex, tint, observed, width, x0, y0, opacity, gap_on, gap_off,
                hatch) -> None:  # pragma: no cover - compiled  # fmt: skip
-    """Blend the shaded surface into ``out`` ``(H * W, 3)`` uint8 at every covered pixel."""
+    """Blend the shaded surface into ``out`` ``(H * W, 3)`` uint8 at every covered pixel (``out`` the image's
+    window whose top-left pixel is ``(x0, y0)``: the hatching follows the image's own pixel grid)."""
     for p in range(face.shape[0]):
         f = face[p]
         if f < 0:
@@ -162,6 +163,7 @@ def _composite(out, face, wb, wc, faces, normals, mesh_of_vertex, tint, observed
             alpha = opacity
         else:
             y, x = divmod(p, width)
+            x, y = x + x0, y + y0
             alpha = gap_on if ((x + y) // hatch) % 2 == 0 else gap_off
         for k in range(3):
             value = out[p, k] * (1.0 - alpha) + tint[m, k] * light * alpha + 0.5
@@ -189,17 +191,40 @@ def draw_meshes(image: np.ndarray, meshes: Sequence[ScreenMesh]) -> np.ndarray:
         return image.copy()
     height, width = image.shape[:2]
     offsets = np.cumsum([0] + [len(m.points) for m in meshes])
-    points = np.concatenate([m.points for m in meshes])
+    points = np.concatenate([m.points for m in meshes]).astype(np.float64)
     faces = np.concatenate([np.asarray(m.faces, np.int64) + o for m, o in zip(meshes, offsets[:-1])])
-    _, face, wb, wc = _raster_flat(points, faces, width, height)
+    out = np.ascontiguousarray(image).copy()
+    window = _window(points, width, height)
+    if window is None:  # nothing drawable inside the image
+        return out
+    x0, y0, x1, y1 = window  # only the pixels the bodies can reach are rasterised (the same pixels, exactly)
+    points[:, 0] -= x0
+    points[:, 1] -= y0
+    _, face, wb, wc = _raster_flat(points, faces, x1 - x0, y1 - y0)
     normals = np.concatenate([m.normals for m in meshes]).astype(np.float64)
     mesh_of_vertex = np.repeat(np.arange(len(meshes)), np.diff(offsets))
     tint = np.array([[0.55 * c + 0.45 * 235 for c in m.colour] for m in meshes], np.float64)
     observed = np.array([m.observed for m in meshes], np.bool_)
-    out = np.ascontiguousarray(image).copy()
-    _composite(out.reshape(-1, 3), face, wb, wc, faces, normals, mesh_of_vertex, tint, observed, width,
+    part = np.ascontiguousarray(out[y0:y1, x0:x1])
+    _composite(part.reshape(-1, 3), face, wb, wc, faces, normals, mesh_of_vertex, tint, observed, x1 - x0, x0, y0,
                OPACITY, GAP_OPACITY[0], GAP_OPACITY[1], HATCH_PX)  # fmt: skip
+    out[y0:y1, x0:x1] = part
     return out
+
+
+def _window(points: np.ndarray, width: int, height: int) -> tuple[int, int, int, int] | None:
+    """The image's pixels ``[x0, x1) x [y0, y1)`` that a triangle over ``points`` ``(V, 3)`` can cover: the
+    pixel centres inside the finite points' bounding box (a drawn triangle's corners are all finite), clipped to
+    the image; None when there are none."""
+    finite = np.isfinite(points).all(1)
+    if not finite.any():
+        return None
+    low, high = points[finite, :2].min(0), points[finite, :2].max(0)
+    x0, y0 = (int(np.clip(np.ceil(v), 0, size)) for v, size in zip(low, (width, height)))
+    x1, y1 = (int(np.clip(np.floor(v) + 1, 0, size)) for v, size in zip(high, (width, height)))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1, y1
 
 
 __all__ = ["Raster", "ScreenMesh", "draw_meshes", "rasterise"]
