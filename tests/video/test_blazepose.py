@@ -362,3 +362,21 @@ def test_the_detector_refuses_bad_frames_and_skips_impossible_rois_without_runni
     assert detector.stats["landmark_runs"] == runs  # none of these ran the landmark model
     assert detector.landmarks_in(frame, Roi(80.0, 60.0, 100.0, 0.0), 0.9) is None  # a black frame: nobody present
     assert detector.stats["landmark_runs"] == runs + 1
+
+
+def test_a_candidate_framing_somebody_already_framed_is_set_apart():
+    """One landmark pass per person: a candidate region whose square overlaps a known region by IoU > 0.5 (the
+    same person found twice, by the detector and by following) is dropped; the rest are kept in order."""
+    from bundlebody.video.blazepose import _apart
+
+    known = [Roi(100.0, 100.0, 80.0, 0.0), Roi(400.0, 300.0, 120.0, 0.3)]
+    same = (0.9, Roi(108.0, 96.0, 84.0, 0.2))  # IoU ~ 0.76 with the first
+    beside = (0.8, Roi(150.0, 100.0, 80.0, 0.0))  # IoU 30 / 130 ~ 0.23: somebody next to them
+    small_inside = (0.7, Roi(400.0, 300.0, 40.0, 0.0))  # IoU 1/9: a child in front, not the same region
+    far = (0.6, Roi(900.0, 50.0, 60.0, 0.0))
+    kept = _apart([same, beside, small_inside, far], known)
+    assert kept == [beside, small_inside, far]
+    assert _apart([same, far], []) == [same, far] and _apart([], known) == []
+    # either side of the threshold: squares of side 2 shifted by 0.5 (IoU 0.6: dropped) and 0.8 (IoU 0.43: kept)
+    unit = [Roi(0.0, 0.0, 2.0, 0.0)]
+    assert _apart([(1.0, Roi(0.5, 0.0, 2.0, 0.0))], unit) == [] and len(_apart([(1.0, Roi(0.8, 0.0, 2.0, 0.0))], unit)) == 1

@@ -32,6 +32,10 @@ def test_following_people_keeps_everyone_with_a_fraction_of_the_detector_runs(fr
     views = every_stats["detector_runs"] // len(frames)  # detector passes per frame: the full frame and its tiles
     assert followed_stats["detector_runs"] <= views * 4  # keyframes 0, 5, 10 (+ at most one re-detection)
     assert sum(len(d) for d in followed) >= sum(len(d) for d in every) - 1
+    # one landmark pass per person: on a keyframe a person both detected and followed is landmarked once (from
+    # the detector's region), so following never costs more passes than detecting on every frame (it cost 43
+    # against 44 here when keyframes landmarked both regions; 37 now)
+    assert followed_stats["landmark_runs"] <= every_stats["landmark_runs"] - 5
     # the people followed are the people detected: each keypoint set near one of the every-frame ones
     for a, b in zip(every, followed):
         for person in b.keypoints:

@@ -747,15 +747,16 @@ class BlazePoseDetector:
         keyframe = self.detect_every == 1 or not self._previous or self._since_detector + 1 >= self.detect_every
         follow = self.propagate or self.detect_every > 1
         followed = [(p.score, p.aux_roi()) for p in self._previous] if follow else []
-        if keyframe:
-            candidates = self.detect_rois(frame) + followed
+        if keyframe:  # the detector's regions, and the followed people it missed
+            detected = self.detect_rois(frame)
+            candidates = detected + _apart(followed, [roi for _, roi in detected])
             self._since_detector = 0
         else:
             candidates = followed
             self._since_detector += 1
         people = self._landmarks_all(frame, candidates)
-        if not keyframe and len(people) < len(followed):  # somebody was lost: look for everyone again
-            people += self._landmarks_all(frame, self.detect_rois(frame))
+        if not keyframe and len(people) < len(followed):  # somebody was lost: look for them among everyone
+            people += self._landmarks_all(frame, _apart(self.detect_rois(frame), [p.roi for p in people]))
             self._since_detector = 0
         people = _dedupe(people, frame.shape[1], frame.shape[0])
         if self.max_people is not None:
@@ -773,6 +774,20 @@ class BlazePoseDetector:
         return Detections(
             np.stack([p.box(width, height) for p in people]), np.stack([p.coco17() for p in people])
         )
+
+
+def _apart(candidates: list[tuple[float, Roi]], regions: list[Roi], iou: float = 0.5) -> list[tuple[float, Roi]]:
+    """The ``(score, roi)`` candidates whose region does not frame somebody already framed by one of ``regions``
+    (their axis-aligned squares overlap by IoU > ``iou``, the rule that merges the views' candidates in
+    :meth:`BlazePoseDetector.detect_rois`): one landmark pass per person, not one per way of finding them."""
+    if not candidates or not regions:
+        return list(candidates)
+
+    def square(r: Roi) -> np.ndarray:
+        return np.array([r.cx - r.size / 2, r.cy - r.size / 2, r.cx + r.size / 2, r.cy + r.size / 2])
+
+    known = np.stack([square(r) for r in regions])
+    return [c for c in candidates if float(_iou(square(c[1]), known).max()) <= iou]
 
 
 def _dedupe(
