@@ -144,6 +144,11 @@ def test_damped_adds_expected_diagonal(S: int) -> None:
     d_scale, e_scale = damping_diagonal(system, floor, iso)
     torch.testing.assert_close(d_scale, frame_scale)
     torch.testing.assert_close(e_scale, shape_scale)
+    # the scales handed in (as LM does, once per linearisation) are the ones used
+    torch.testing.assert_close(damped(system, damping, floor, iso, (d_scale, e_scale)).dense()[0], dense_out, rtol=0, atol=0)
+    doubled = damped(system, damping, floor, iso, (2 * d_scale, 2 * e_scale)).dense()[0]
+    torch.testing.assert_close(doubled, expected + torch.diag(damping * torch.cat([frame_scale.reshape(-1), shape_scale])),
+                               rtol=1e-14, atol=1e-14)  # fmt: skip
 
     # no isotropic part: plain Marquardt diag(H), floored
     plain = damped(system, damping, floor).dense()[0]

@@ -76,9 +76,11 @@ def damping_diagonal(system: ArrowSystem, min_diagonal: float, isotropic: float)
     return d_scale, e_scale
 
 
-def damped(system: ArrowSystem, damping: float, min_diagonal: float, isotropic: float = 0.0) -> ArrowSystem:
-    """Levenberg-Marquardt damping: add ``damping * damping_diagonal(...)`` to the diagonal."""
-    d_scale, e_scale = damping_diagonal(system, min_diagonal, isotropic)
+def damped(system: ArrowSystem, damping: float, min_diagonal: float, isotropic: float = 0.0,
+           scales: tuple[torch.Tensor, torch.Tensor] | None = None) -> ArrowSystem:  # fmt: skip
+    """Levenberg-Marquardt damping: add ``damping * damping_diagonal(...)`` to the diagonal (``scales``: that
+    diagonal when already computed for this system, as the solver does once per linearisation)."""
+    d_scale, e_scale = damping_diagonal(system, min_diagonal, isotropic) if scales is None else scales
     D = system.diagonal.clone()  # one copy, its diagonal raised in place (diag_embed built a second (T, n, n))
     torch.diagonal(D, dim1=-2, dim2=-1).add_(damping * d_scale)
     E = system.shape_shape.clone()

@@ -114,6 +114,7 @@ def levenberg_marquardt(
     curvature = "irls" if robust else "exact"
     small_steps = 0
     system, current, timing = problem.linearise(x, curvature, None)
+    scales = damping_diagonal(system, config.min_diagonal, config.isotropic_damping)  # once per linearisation
     e_current = float(current.total)
     report.initial_energy = e_current
     report.evaluations = 1
@@ -126,7 +127,7 @@ def levenberg_marquardt(
             break
         t0 = time.perf_counter()
         try:
-            dz, db = solve_arrow(damped(system, damping, config.min_diagonal, config.isotropic_damping))
+            dz, db = solve_arrow(damped(system, damping, config.min_diagonal, config.isotropic_damping, scales))
         except torch.linalg.LinAlgError:
             damping *= nu
             nu *= 2
@@ -140,8 +141,7 @@ def levenberg_marquardt(
         t2 = time.perf_counter()
         # Predicted decrease of the damped quadratic model: 1/2 delta^T (mu diag delta - g).
         step = torch.cat([dz.reshape(-1), db])
-        d_scale, e_scale = damping_diagonal(system, config.min_diagonal, config.isotropic_damping)
-        H_diag = torch.cat([d_scale.reshape(-1), e_scale])
+        H_diag = torch.cat([scales[0].reshape(-1), scales[1]])
         g = torch.cat([system.gradient_frames.reshape(-1), system.gradient_shape])
         predicted = 0.5 * float(step @ (damping * H_diag * step - g))
         gain = (e_current - e_trial) / predicted if predicted > 0 else -1.0
@@ -174,6 +174,7 @@ def levenberg_marquardt(
                 break
             if iteration < config.max_iterations:  # (at the cap nothing would use it)
                 system, _, timing = problem.linearise(x, curvature, trial_energy)
+                scales = damping_diagonal(system, config.min_diagonal, config.isotropic_damping)
         else:
             damping *= nu
             nu *= 2
