@@ -188,11 +188,11 @@ def test_the_teacher_term_holds_the_rotations_where_the_starting_lifter_put_them
     start = LifterNet(64, 1).eval()
     teacher = copy.deepcopy(start).requires_grad_(False)
     same = train.pseudo_losses(start, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), teacher)
-    assert float(same["teacher"]) == 0.0
+    assert float(same["teacher"].detach()) == 0.0
     torch.manual_seed(1)
     other = LifterNet(64, 1).eval()
     terms = train.pseudo_losses(other, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), teacher)
-    assert float(terms["teacher"]) > 0.0
+    assert float(terms["teacher"].detach()) > 0.0
     terms["teacher"].backward()
     assert all(p.grad is None for p in teacher.parameters()) and any(p.grad is not None for p in other.parameters())
 

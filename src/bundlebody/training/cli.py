@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -98,17 +99,16 @@ def init_train(
     """Train the lifter on retargeted mocap seen by virtual cameras, evaluate it on the held-out split, write lifter.pt.
     With --pseudo-labels: fine-tune a lifter on the data engine's bundle-adjusted frames (weak supervision)."""
     _threads(threads)
+    changes = {k: v for k, v in (("steps", steps), ("batch", batch), ("seed", seed)) if v is not None}
     if pseudo_labels or init_from is not None:
-        _init_finetune(mocap, out, steps, batch, seed, threads, pseudo_labels or [], pseudo_fraction, pseudo_loss, no_selection, init_from,
-                       pseudo_weight, pseudo_teacher)  # fmt: skip
+        pseudo = PseudoFlags(tuple(pseudo_labels or ()), pseudo_fraction, pseudo_loss, no_selection, init_from, pseudo_weight, pseudo_teacher)
+        _init_finetune(mocap, out, changes, threads, pseudo)
         return
     from dataclasses import replace
 
     from bundlebody.training.lifter import TrainConfig, train_lifter
 
-    cfg = TrainConfig(threads=threads)
-    changes = {k: v for k, v in (("steps", steps), ("batch", batch), ("seed", seed)) if v is not None}
-    cfg = replace(cfg, **changes)
+    cfg = replace(TrainConfig(threads=threads), **changes)
     flags = "".join(f" --{k} {v}" for k, v in changes.items()) + (f" --threads {threads}" if threads != 1 else "")
     command = f"bundlebody init train{flags} (or: python -m bundlebody.training.cli init train{flags})"
     try:
@@ -118,35 +118,55 @@ def init_train(
     typer.echo(json.dumps(summary, indent=1))
 
 
-def _init_finetune(mocap, out, steps, batch, seed, threads, datasets, fraction, loss, no_selection, init_from, weight=0.5,
-                   teacher=0.0) -> None:  # fmt: skip
-    """``init train --pseudo-labels``: fine-tuning on pseudo-labels (``bundlebody.training.lifter.finetune_lifter``)."""
+@dataclass(frozen=True)
+class PseudoFlags:
+    """``init train``'s fine-tuning options, as given: the datasets (``--pseudo-labels``), ``--pseudo-fraction``,
+    ``--pseudo-loss``, ``--no-selection``, ``--init-from``, ``--pseudo-weight`` and ``--pseudo-teacher``."""
+
+    datasets: tuple[Path, ...]
+    fraction: float = 1.0
+    loss: str = "pa"
+    no_selection: bool = False
+    init_from: Path | None = None
+    weight: float = 0.5
+    teacher: float = 0.0
+
+    def check(self) -> None:
+        """A :class:`BundleBodyError` naming the option unless every one is usable."""
+        if not self.datasets:
+            raise BundleBodyError("--init-from fine-tunes on pseudo-labels: give --pseudo-labels DATASET", where="--init-from")
+        if self.loss not in ("pa", "full"):
+            raise BundleBodyError(f"must be pa or full, got {self.loss!r}", where="--pseudo-loss")
+        if not (math.isfinite(self.weight) and self.weight > 0):
+            raise BundleBodyError(f"must be a finite positive number, got {self.weight}", where="--pseudo-weight")
+        if not (math.isfinite(self.teacher) and self.teacher >= 0):
+            raise BundleBodyError(f"must be a finite number >= 0, got {self.teacher}", where="--pseudo-teacher")
+
+    def flags(self) -> str:
+        """The options as a command line would give them (defaults left out but the weight), for the provenance."""
+        text = "".join(f" --pseudo-labels {d}" for d in self.datasets) + (f" --pseudo-fraction {self.fraction:g}" if self.fraction != 1.0 else "")
+        text += (f" --pseudo-loss {self.loss}" if self.loss != "pa" else "") + (" --no-selection" if self.no_selection else "")
+        text += f" --pseudo-weight {self.weight:g}" + (f" --pseudo-teacher {self.teacher:g}" if self.teacher else "")
+        return text + (f" --init-from {self.init_from}" if self.init_from else "")
+
+
+def _init_finetune(mocap, out: Path, changes: dict, threads: int, pseudo: PseudoFlags) -> None:
+    """``init train --pseudo-labels``: fine-tuning on pseudo-labels (``bundlebody.training.lifter.finetune_lifter``);
+    ``changes``: the ``TrainConfig`` fields given on the command line (steps, batch, seed)."""
     from dataclasses import replace
 
     from bundlebody.training.pseudo_labels import read_pseudo_labels
     from bundlebody.training.lifter import FINETUNE_CONFIG, PseudoConfig, TrainConfig, finetune_lifter
 
     try:
-        if not datasets:
-            raise BundleBodyError("--init-from fine-tunes on pseudo-labels: give --pseudo-labels DATASET", where="--init-from")
-        if loss not in ("pa", "full"):
-            raise BundleBodyError(f"must be pa or full, got {loss!r}", where="--pseudo-loss")
-        if not (math.isfinite(weight) and weight > 0):
-            raise BundleBodyError(f"must be a finite positive number, got {weight}", where="--pseudo-weight")
-        if not (math.isfinite(teacher) and teacher >= 0):
-            raise BundleBodyError(f"must be a finite number >= 0, got {teacher}", where="--pseudo-teacher")
+        pseudo.check()
         if out.resolve() == (PACKAGE_DATA / "lifter.pt").resolve():
             raise BundleBodyError("fine-tuning does not overwrite the shipped lifter; give --out PATH", where="--out")
-        cfg = replace(TrainConfig(threads=threads), **FINETUNE_CONFIG)
-        changes = {k: v for k, v in (("steps", steps), ("batch", batch), ("seed", seed)) if v is not None}
-        cfg = replace(cfg, **changes)
-        labels = read_pseudo_labels(datasets, selection=not no_selection, fraction=fraction, seed=cfg.seed)
-        flags = "".join(f" --pseudo-labels {d}" for d in datasets) + (f" --pseudo-fraction {fraction:g}" if fraction != 1.0 else "")
-        flags += (f" --pseudo-loss {loss}" if loss != "pa" else "") + (" --no-selection" if no_selection else "") + f" --pseudo-weight {weight:g}"
-        flags += (f" --pseudo-teacher {teacher:g}" if teacher else "") + (f" --init-from {init_from}" if init_from else "") + "".join(f" --{k} {v}" for k, v in changes.items())
-        command = f"bundlebody init train{flags} --out {out}"
-        summary = finetune_lifter(_mocap(mocap), out, labels, cfg, PseudoConfig(loss=loss, w_pa=weight, w_2d=weight, w_full=weight, w_teacher=teacher), init_from, progress=lambda m: typer.echo(m),
-                                  command=command)  # fmt: skip
+        cfg = replace(replace(TrainConfig(threads=threads), **FINETUNE_CONFIG), **changes)
+        labels = read_pseudo_labels(list(pseudo.datasets), selection=not pseudo.no_selection, fraction=pseudo.fraction, seed=cfg.seed)
+        command = f"bundlebody init train{pseudo.flags()}" + "".join(f" --{k} {v}" for k, v in changes.items()) + f" --out {out}"
+        config = PseudoConfig(loss=pseudo.loss, w_pa=pseudo.weight, w_2d=pseudo.weight, w_full=pseudo.weight, w_teacher=pseudo.teacher)
+        summary = finetune_lifter(_mocap(mocap), out, labels, cfg, config, pseudo.init_from, progress=lambda m: typer.echo(m), command=command)
     except BundleBodyError as error:
         _fail(error)
     summary.pop("history", None)
