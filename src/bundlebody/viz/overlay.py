@@ -4,11 +4,9 @@ decoded frames, one colour per track."""
 from __future__ import annotations
 
 import io
-import itertools
 import os
-from contextlib import closing
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -138,20 +136,15 @@ def render_overlay(
     tmp = out_video.with_name(f".{out_video.name}.{os.getpid()}.tmp.mp4")
     out_video.parent.mkdir(parents=True, exist_ok=True)
     try:
-        def skinned() -> Iterator[list]:  # every frame's meshes, skinned on a thread of their own
-            for t in itertools.count():
-                yield meshes.at(t, colours, skeletons_at(t, tracks_2d, observed, first_frames)[1]) if meshes is not None else []
-
-        decoded = iter_frames(video, size=size if scale < 1.0 else None)  # scaled as it is decoded
-        with av.open(str(tmp), "w") as container, _Encoder(container, _video_stream(container, fps, width, height, preset)) as encoder, \
-                closing(prefetched(decoded)) as frames_in, closing(prefetched(skinned(), depth=8)) as meshes_in:  # fmt: skip
-            for t, (frame, frame_meshes) in enumerate(zip(frames_in, meshes_in)):  # decoded on a thread of its own
+        with av.open(str(tmp), "w") as container, _Encoder(container, _video_stream(container, fps, width, height, preset)) as encoder:
+            decoded = iter_frames(video, size=size if scale < 1.0 else None)  # scaled as it is decoded
+            for t, frame in enumerate(prefetched(decoded)):  # decoded on a thread of its own
                 if T and t >= T:
                     break
                 skeletons, seen = skeletons_at(t, tracks_2d, observed, first_frames)
                 drawn = frame
                 if meshes is not None:
-                    drawn = draw_meshes(drawn, [m for m in frame_meshes if m is not None])
+                    drawn = draw_meshes(drawn, [m for m in meshes.at(t, colours, seen) if m is not None])
                 if skeleton_drawn:
                     skeletons = [None if k is None else k * scale for k in skeletons]
                     drawn = draw_skeletons(drawn, skeletons, width=max(3, round(max(frame.shape[:2]) / 250)), observed=seen)
