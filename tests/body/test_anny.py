@@ -192,3 +192,30 @@ def test_rest_orientation_derivative_matches_central_differences(anny64):
         fd = (polar(coeffs + h * direction[s]) - polar(coeffs - h * direction[s])) / (2 * h)
         torch.testing.assert_close(dR[s, 1:], fd, rtol=0, atol=2e-8)
     assert dR[:, 0].abs().max() == 0  # Anny's root keeps the identity rest orientation
+
+
+def test_the_rig_basis_cache_is_built_once_when_tracks_ask_for_it_side_by_side(anny64, tmp_path, monkeypatch):
+    """fit VIDEO fits tracks on several threads: on a fresh machine they all ask for the keypoint rig's basis at
+    once. It is written once, whole (no temporary file left), and every thread gets the same basis."""
+    import threading
+
+    monkeypatch.setenv("BUNDLEBODY_CACHE_DIR", str(tmp_path))
+    build = type(anny64)._rig_basis.__wrapped__  # past the per-instance memo, as a new process would be
+    results, errors = [None] * 3, []
+
+    def ask(k):
+        try:
+            results[k] = build(anny64, "coco17")
+        except Exception as error:  # pragma: no cover - what the test is for
+            errors.append(error)
+
+    threads = [threading.Thread(target=ask, args=(k,)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert [p.name for p in tmp_path.iterdir()] == [next(tmp_path.iterdir()).name] and next(tmp_path.iterdir()).suffix == ".pt"
+    stored = torch.load(next(tmp_path.iterdir()), weights_only=True)
+    for basis in results:
+        assert basis.keys() == stored.keys() and all(torch.equal(basis[k], stored[k]) for k in stored)

@@ -21,6 +21,7 @@ import functools
 import logging
 import math
 import os
+import threading
 from typing import Mapping
 
 import torch
@@ -33,6 +34,7 @@ from bundlebody.config import cache_root
 from bundlebody.errors import BundleBodyError
 
 log = logging.getLogger(__name__)
+_RIG_BASIS_LOCK = threading.Lock()
 
 # Model axes (Z up, facing -Y, +X = subject's left) -> camera axes (x right, y down, z forward) for a
 # person upright and facing the camera: X -> x, Y -> z, Z -> -y.
@@ -194,17 +196,18 @@ class AnnyBody:
         from importlib.metadata import version
 
         path = cache_root() / f"anny-{version('anny')}-rig-basis-{keypoint_set}.pt"
-        if path.exists():
-            try:
-                return torch.load(path, weights_only=True)
-            except Exception:  # a damaged cache file is rebuilt, never trusted
-                log.warning("rebuilding damaged cache file %s", path)
-        basis = self._compute_rig_basis(keypoint_set)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        torch.save(basis, tmp)
-        os.replace(tmp, path)
-        return basis
+        with _RIG_BASIS_LOCK:  # tracks are fitted on several threads: the first builds and writes it, the rest read it
+            if path.exists():
+                try:
+                    return torch.load(path, weights_only=True)
+                except Exception:  # a damaged cache file is rebuilt, never trusted
+                    log.warning("rebuilding damaged cache file %s", path)
+            basis = self._compute_rig_basis(keypoint_set)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".tmp{os.getpid()}-{threading.get_ident()}")
+            torch.save(basis, tmp)
+            os.replace(tmp, path)
+            return basis
 
     def _compute_rig_basis(self, keypoint_set: str) -> dict[str, torch.Tensor]:
         m = self._anny64
