@@ -17,7 +17,8 @@ engine's own pseudo-labels?
    base; ``round3`` the same from the ``round2`` seed-0 lifter), ``replay`` (the control: the same
    fine-tuning with the pseudo-label terms weighted 0, so what the pseudo-labels add is ``p100`` against
    ``replay``, not against the base), ``half`` / ``quarter`` (``p100`` with the pseudo-label weights at
-   0.5 / 0.25), ``halfreplay`` (0.5 with 512 mocap samples per step instead of 256), ``round2half`` /
+   0.5 / 0.25), ``halfreplay`` (0.5 with 512 mocap samples per step instead of 256: ``init train``'s defaults),
+   ``noselhalfreplay`` (the same on every observed frame, no selection), ``round2half`` /
    ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
    ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
    ``round2quarterreplay`` (at 0.25 with 512), ``round2qrteacher`` (the same with the bone rotations held
@@ -68,7 +69,8 @@ TRAIN_ROWS = {
     "oracle": None,  # this script's own fine-tuning on the truth
     "replay": None,  # the same fine-tuning with the pseudo-label terms weighted 0 (mocap replay only): the control
     "half": None,  # p100 with both pseudo-label weights 0.5 (the trade between the pool domain and the rest)
-    "halfreplay": None,  # half with twice the mocap samples per step
+    "halfreplay": None,  # half with twice the mocap samples per step (init train --pseudo-labels' defaults)
+    "noselhalfreplay": None,  # halfreplay without selection: every observed frame (init train --no-selection's labels)
     "quarter": None,  # the same at 0.25
     "round2half": None,  # round2's labels at weight 0.5
     "round3half": None,  # round3's labels at weight 0.5
@@ -92,17 +94,20 @@ value every row was measured with, kept when ``init train``'s default (``FINETUN
 class CustomRow:
     """A row this script fine-tunes itself: on the p100 labels (``roundK...`` rows: round K's), both pseudo-label
     weights at ``weight``, ``mocap_batch`` synthesised mocap samples per step (more replay: less forgetting of the
-    base's training motion), ``teacher`` as ``PseudoConfig.w_teacher`` (0.05: the base training's ``w_rot``)."""
+    base's training motion), ``teacher`` as ``PseudoConfig.w_teacher`` (0.05: the base training's ``w_rot``),
+    ``selection`` False for every observed frame of every track instead of the selected inlier frames."""
 
     weight: float
     mocap_batch: int = TABLE_MOCAP_BATCH
     teacher: float = 0.0
+    selection: bool = True  # False: every observed frame of every track (the labels of --no-selection)
 
 
 CUSTOM_ROWS = {
     "replay": CustomRow(0.0),
     "half": CustomRow(0.5),
     "halfreplay": CustomRow(0.5, 512),
+    "noselhalfreplay": CustomRow(0.5, 512, selection=False),
     "quarter": CustomRow(0.25),
     "round2half": CustomRow(0.5),
     "round3half": CustomRow(0.5),
@@ -243,7 +248,7 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
     else:
         if row.startswith(("round2", "round3")):
             datasets = [work / f"pool_{row[:6]}", *datasets[1:]]
-        labels = read_pseudo_labels(datasets, seed=seed)
+        labels = read_pseudo_labels(datasets, selection=custom.selection, seed=seed)
         pcfg = PseudoConfig(w_pa=custom.weight, w_2d=custom.weight, w_teacher=custom.teacher)
     finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
 
