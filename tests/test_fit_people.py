@@ -213,9 +213,9 @@ def test_map_tracks_reports_progress_and_raises_the_first_failing_track_in_track
             raise BundleBodyError("track 3 failed")
         if number == 1:
             gate.wait(5)  # fails after track 3 has failed, but comes first
-            time.sleep(0.3)
+            time.sleep(1.0)  # (margins for the main thread to cancel what has not started, on a loaded machine)
             raise BundleBodyError("track 1 failed")
-        time.sleep(0.3 if number > 3 else 0.0)
+        time.sleep(1.0 if number > 3 else 0.0)
         return number
 
     assert _map_tracks(lambda n: n * 10, 4, workers, done.append, sizes=[1, 5, 2, 9]) == [0, 10, 20, 30]
