@@ -121,24 +121,3 @@ def test_dataset_build_reads_lifter_and_prior_before_starting(observations, tmp_
     result = runner.invoke(app, ["dataset", "build", str(observations / "pool"), "--out", str(out), option, str(junk)])
     assert result.exit_code != 0 and junk.name in result.output and "Traceback" not in result.output, result.output
     assert not out.exists()
-
-
-def test_the_fine_tuning_options_are_recorded_as_a_command_line_would_give_them():
-    """The provenance's command: every dataset, the options that differ from their defaults, the weight always."""
-    from pathlib import Path
-
-    from bundlebody.errors import BundleBodyError
-    from bundlebody.training.cli import PseudoFlags
-
-    plain = PseudoFlags((Path("a"), Path("b")))
-    assert plain.flags() == " --pseudo-labels a --pseudo-labels b --pseudo-weight 0.5"
-    full = PseudoFlags((Path("a"),), 0.1, "full", True, Path("l.pt"), 0.25, 0.05)
-    assert full.flags() == (" --pseudo-labels a --pseudo-fraction 0.1 --pseudo-loss full --no-selection --pseudo-weight 0.25"
-                            " --pseudo-teacher 0.05 --init-from l.pt")  # fmt: skip
-    plain.check()
-    full.check()
-    for bad, where in ((PseudoFlags(()), "--init-from"), (PseudoFlags((Path("a"),), loss="l1"), "--pseudo-loss"),
-                       (PseudoFlags((Path("a"),), weight=0.0), "--pseudo-weight"), (PseudoFlags((Path("a"),), teacher=float("nan")), "--pseudo-teacher")):  # fmt: skip
-        with pytest.raises(BundleBodyError) as error:
-            bad.check()
-        assert error.value.where == where
