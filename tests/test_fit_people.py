@@ -218,13 +218,13 @@ def test_map_tracks_reports_progress_and_raises_the_first_failing_track_in_track
         time.sleep(1.0 if number > 3 else 0.0)
         return number
 
-    assert _map_tracks(lambda n: n * 10, 4, workers, done.append, sizes=[1, 5, 2, 9]) == [0, 10, 20, 30]
+    assert _map_tracks(lambda n: n * 10, [1, 5, 2, 9], workers, done.append) == [0, 10, 20, 30]
     assert done == [0, 1, 2, 3, 4]
     if workers == 2:
         with pytest.raises(BundleBodyError, match="track 1 failed"):
-            _map_tracks(fit, 6, workers, lambda d: None, sizes=[6, 5, 4, 3, 2, 1])
+            _map_tracks(fit, [6, 5, 4, 3, 2, 1], workers, lambda d: None)
         assert 5 not in started  # once a fit has failed, no new one starts (4 had: its thread was free first)
     else:
         with pytest.raises(BundleBodyError, match="track 1 failed"):
-            _map_tracks(fit, 6, workers, lambda d: None)
+            _map_tracks(fit, [1] * 6, workers, lambda d: None)
         assert started == [0, 1]

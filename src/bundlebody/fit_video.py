@@ -161,17 +161,17 @@ def fit_people(
         }
         return TrackFit(id=number, track=track, first_frame=int(track.first), fit=fit, observed=observed, inliers=inliers, row=row)
 
-    people = _map_tracks(fit_track, len(tracks), workers, lambda done: report("fit", done, len(tracks)),
-                         [t.last + 1 - t.first for t in tracks])  # fmt: skip
+    people = _map_tracks(fit_track, [t.last + 1 - t.first for t in tracks], workers, lambda done: report("fit", done, len(tracks)))
     timings["fit_s"] = time.perf_counter() - t0
     return people
 
 
-def _map_tracks(fit_track: Callable[[int], TrackFit], count: int, workers: int, progress: Callable[[int], None],
-                sizes: Sequence[int] | None = None) -> list[TrackFit]:  # fmt: skip
-    """``[fit_track(i) for i in range(count)]``, on up to ``workers`` threads, the largest ``sizes`` (frames)
+def _map_tracks(fit_track: Callable[[int], TrackFit], sizes: Sequence[int], workers: int,
+                progress: Callable[[int], None]) -> list[TrackFit]:  # fmt: skip
+    """``[fit_track(i) for i in range(len(sizes))]``, on up to ``workers`` threads, the largest ``sizes`` (frames)
     started first so the threads end together; ``progress(done)`` after each. The first failing track (in track
     order) raises its error, once every started fit has ended."""
+    count = len(sizes)
     progress(0)
     if workers <= 1 or count <= 1:
         people = []
@@ -182,7 +182,7 @@ def _map_tracks(fit_track: Callable[[int], TrackFit], count: int, workers: int, 
     from concurrent.futures import ThreadPoolExecutor, as_completed
 
     with ThreadPoolExecutor(min(workers, count), thread_name_prefix="fit") as pool:
-        order = sorted(range(count), key=lambda i: -(sizes[i] if sizes is not None else 0))
+        order = sorted(range(count), key=lambda i: -sizes[i])
         started = {number: pool.submit(fit_track, number) for number in order}
         futures = [started[number] for number in range(count)]
         try:

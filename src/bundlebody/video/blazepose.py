@@ -297,6 +297,12 @@ class Roi:
         t = np.array([self.cx, self.cy]) - a @ np.array([out_size / 2, out_size / 2])
         return np.concatenate([a, t[:, None]], axis=1)
 
+    def square(self) -> np.ndarray:
+        """``(4,)`` ``[x1, y1, x2, y2]`` px: the axis-aligned square of side ``size`` at the centre (rotation
+        ignored), the box by which two regions are told to frame the same person."""
+        half = self.size / 2
+        return np.array([self.cx - half, self.cy - half, self.cx + half, self.cy + half])
+
     def project(self, xy_norm: np.ndarray) -> np.ndarray:
         """Points normalised to the crop (``[0, 1]``) -> image pixels (LandmarkProjectionCalculator)."""
         c, s = math.cos(self.rotation), math.sin(self.rotation)
@@ -680,7 +686,7 @@ class BlazePoseDetector:
         scores, _, kps = weighted_nms(scores, np.concatenate(all_b), np.concatenate(all_k), weighted=False)
         rois = [roi_from_alignment(k[0], k[1]) for k in kps]
         if len(rois) > 1:  # the same person seen in several views: one landmark pass is enough
-            squares = np.array([[r.cx - r.size / 2, r.cy - r.size / 2, r.cx + r.size / 2, r.cy + r.size / 2] for r in rois])
+            squares = np.stack([r.square() for r in rois])
             scores, _, picked = weighted_nms(scores, squares, np.arange(len(rois), dtype=np.float32)[:, None], 0.5, weighted=False)
             rois = [rois[int(i)] for i in picked[:, 0]]
         return list(zip((float(v) for v in scores), rois))
@@ -782,12 +788,8 @@ def _apart(candidates: list[tuple[float, Roi]], regions: list[Roi], iou: float =
     :meth:`BlazePoseDetector.detect_rois`): one landmark pass per person, not one per way of finding them."""
     if not candidates or not regions:
         return list(candidates)
-
-    def square(r: Roi) -> np.ndarray:
-        return np.array([r.cx - r.size / 2, r.cy - r.size / 2, r.cx + r.size / 2, r.cy + r.size / 2])
-
-    known = np.stack([square(r) for r in regions])
-    return [c for c in candidates if float(_iou(square(c[1]), known).max()) <= iou]
+    known = np.stack([r.square() for r in regions])
+    return [c for c in candidates if float(_iou(c[1].square(), known).max()) <= iou]
 
 
 def _dedupe(

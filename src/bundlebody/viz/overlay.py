@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import io
 import os
+import queue
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
@@ -168,9 +170,6 @@ class _Encoder:
     thread is raised at the next :meth:`put` or on leaving; leaving on an error stops the thread unflushed."""
 
     def __init__(self, container, stream, depth: int = 4) -> None:
-        import queue
-        import threading
-
         self._container, self._stream = container, stream
         self._frames: queue.Queue = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
@@ -197,8 +196,6 @@ class _Encoder:
             self._error = error
 
     def _send(self, item) -> None:
-        import queue
-
         while self._thread.is_alive():
             try:
                 self._frames.put(item, timeout=0.1)
