@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from bundlebody.energy.robust import Robust
+from bundlebody.energy.robust import SQUARED, Robust
 
 f64 = torch.float64
 
@@ -31,6 +31,19 @@ def test_hinge_dead_zone_then_huber() -> None:
     torch.testing.assert_close(rho.derivative(r), t([0.0, 0.0, 0.0, 1.0, -2.0, 2.0]))
     torch.testing.assert_close(rho.irls_weight(r), t([0.0, 0.0, 0.0, 1 / 6, 2 / 8, 2 / 10]))
     torch.testing.assert_close(rho.exact_curvature(r), t([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]))
+
+
+def test_squared_is_half_the_square_everywhere_and_autograd_stays_finite() -> None:
+    """SQUARED (Huber with no threshold) is plain least squares: r^2 / 2, rho' = r, both curvatures 1; its
+    autograd gradient is finite (a linear branch at delta = inf would give 0 * inf = NaN through torch.where)."""
+    r = t([0.0, 0.5, -3.0, 1e6, -1e-300])
+    torch.testing.assert_close(SQUARED.value(r), 0.5 * r * r, rtol=0, atol=0)
+    torch.testing.assert_close(SQUARED.derivative(r), r, rtol=0, atol=0)
+    torch.testing.assert_close(SQUARED.irls_weight(r), torch.ones_like(r), rtol=0, atol=0)
+    torch.testing.assert_close(SQUARED.exact_curvature(r), torch.ones_like(r), rtol=0, atol=0)
+    x = r.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(SQUARED.value(x).sum(), x)
+    torch.testing.assert_close(grad, r, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("delta, dead", [(2.0, 0.0), (0.05, 0.0), (2.0, 5.0)])

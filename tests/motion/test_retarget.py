@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numpy as np
 import pytest
 import torch
@@ -180,3 +181,37 @@ def test_pose_first_stage_holds_the_shared_block(anny32):
     motion, _ = _synthetic_motion(anny32, frames=6, seed=3)
     for first in (0, 20):
         assert np.median(retarget(anny32, motion, fps=None, pose_first_iterations=first).residual_mm) < 3.0
+
+
+def test_retargeting_system_is_the_dense_gauss_newton_of_its_terms(anny32):
+    """Every row of the three terms (joints, pose regulariser, shared regulariser counted in every frame) stacked
+    into one dense residual vector r (weights as square roots): the assembled system is 2 J^T J and 2 J^T r of
+    it, J by autograd on the frames' unknowns (the rig has no autograd through the shape: the shape-held case),
+    and the energy is r^T r."""
+    from dataclasses import replace
+
+    problem, (pose, trans, shared), _ = _problem(anny32, frames=3, seed=4)
+    problem = replace(problem, free=torch.zeros_like(problem.free))
+    g = torch.Generator().manual_seed(1)
+    pose = pose + 0.2 * torch.randn(pose.shape, generator=g, dtype=torch.float64)
+    shared = shared + 0.1 * torch.randn(shared.shape, generator=g, dtype=torch.float64)
+    F, B = pose.shape[:2]
+
+    def rows(z: torch.Tensor) -> torch.Tensor:
+        p, t = z[:, : 3 * B].reshape(F, B, 3), z[:, 3 * B :]
+        out = [torch.sqrt(term.blocks[0].weight) * term.blocks[0].rows for term in problem.terms((p, t, shared))]
+        out[2] = out[2] * math.sqrt(F)  # the shared block's rows count in each of the F frames
+        return torch.cat([v.reshape(-1) for v in out])
+
+    z = torch.cat([pose.reshape(F, -1), trans], 1)
+    r = rows(z)
+    J = torch.autograd.functional.jacobian(rows, z).reshape(r.shape[0], -1)
+    system, current, _ = problem.linearise((pose, trans, shared), "exact", None)
+    assert float(current.total) == pytest.approx(float(r @ r), rel=1e-12)
+    n = 3 * B + 3
+    H = 2 * J.T @ J
+    for f in range(F):
+        torch.testing.assert_close(system.diagonal[f], H[f * n : (f + 1) * n, f * n : (f + 1) * n], rtol=1e-10, atol=1e-10)
+    assert float(H[:n, n : 2 * n].abs().max()) == 0.0  # frames are independent given the shared block
+    torch.testing.assert_close(system.gradient_frames.reshape(-1), 2 * J.T @ r, rtol=1e-10, atol=1e-10)
+    assert system.gradient_shape.numel() == 0  # held: no shared unknowns in the system

@@ -43,8 +43,10 @@ from bundlebody.body.rotations import rotmat_to_rotvec, wrap_rotvec
 from bundlebody.errors import BundleBodyError
 from bundlebody.motion.types import Motion
 from bundlebody.config import SolverConfig
-from bundlebody.solve.blocks import ArrowSystem
+from bundlebody.energy.robust import SQUARED
 from bundlebody.solve.levenberg_marquardt import levenberg_marquardt
+from bundlebody.solve.lm import Accumulator
+from bundlebody.solve.residuals import Block, Term
 
 log = logging.getLogger(__name__)
 
@@ -340,65 +342,74 @@ class _RetargetLeastSquares:
     """The retargeting energy (module docstring) as a ``LeastSquares`` problem for the project's one
     Levenberg-Marquardt loop. Variables ``(pose (F, B, 3), translation (F, 3), shared (P,))``; per frame the
     unknowns are ``z_t = [pose_t (3B), translation_t (3)]``, the shared block the shape and joint offsets.
-    Frames are independent given the shared block (zero ``lower`` blocks)."""
+    Frames are independent given the shared block (zero ``lower`` blocks).
+
+    Its three terms are residual blocks (``solve.residuals``), defined once in :meth:`terms` and read both by
+    the energy's value and by the Gauss-Newton assembly (``solve.lm.Accumulator``): ``joints`` (``points``
+    rows, the std17 keypoints minus their targets), ``pose_reg`` (``unknowns`` rows, ``z_t`` itself) and
+    ``shared_reg`` (``shape`` rows, the shared block itself, counted in every frame), each plain squares
+    (:data:`bundlebody.energy.robust.SQUARED`, ``r^2 / 2``) at term weight 2, so the energy is the module
+    docstring's ``sum w r^2`` as written."""
 
     rig_at: Callable[[torch.Tensor, bool], object]
     subtree: torch.Tensor
     targets: torch.Tensor  # (F, 17, 3) camera frame, m (0 where missing)
     weights: torch.Tensor  # (F, 51) per residual row
     reg: torch.Tensor  # (n,) Tikhonov weights on z_t
-    shared_reg: torch.Tensor  # (P,) on the shared block
+    shared_reg: torch.Tensor  # (P,) on the shared block, per frame
     free: torch.Tensor  # (P,) bool: the shared unknowns that move (none: the shared block is held)
 
     @property
     def solve_shared(self) -> bool:
         return bool(self.free.any())
 
-    def frame_costs(self, x) -> torch.Tensor:
-        """``(F,)`` each frame's share of the energy: its joints' weighted squared residuals and its own
-        unknowns' regulariser (differentiable)."""
+    def terms(self, x, keypoints: torch.Tensor | None = None) -> tuple[Term, ...]:
+        """The energy's terms at ``x`` (``keypoints (F, 17, 3)``: the rig's at ``x`` when the caller has them)."""
         pose, trans, shared = x
         F = pose.shape[0]
-        r = (rig_keypoints(self.rig_at(shared, False), pose, trans) - self.targets).reshape(F, -1)
+        if keypoints is None:
+            keypoints = rig_keypoints(self.rig_at(shared, False), pose, trans)
         z = torch.cat([pose.reshape(F, -1), trans], 1)
-        return (self.weights * r * r).sum(1) + (self.reg * z * z).sum(1)
+        blocks = (
+            ("joints", Block("points", (keypoints - self.targets).reshape(F, -1), self.weights, SQUARED)),
+            ("pose_reg", Block("unknowns", z, self.reg, SQUARED)),
+            ("shared_reg", Block("shape", shared[None], self.shared_reg, SQUARED)),
+        )
+        return tuple(Term(name, (block,), 2.0, F) for name, block in blocks)
 
     def energy(self, x) -> torch.Tensor:
-        """The energy (a 0-d tensor, differentiable): the frames' costs plus the shared block's regulariser."""
-        shared = x[2]
-        return self.frame_costs(x).sum() + (self.shared_reg * shared * shared).sum()
+        """The energy (a 0-d tensor, differentiable through the poses and translations)."""
+        return sum(term.per_frame.sum() for term in self.terms(x))
 
     def evaluate(self, x) -> _Cost:
         return _Cost(float(self.energy(x)))
 
     def linearise(self, x, curvature: str, current: _Cost | None):
-        """The system of the energy as written (``H = 2 J^T W J + 2 diag(reg)``, ``g = 2 J^T W r + 2 reg z``)."""
-        del curvature  # a plain sum of squares
+        """The system of the energy as written (``H = 2 J^T W J + 2 diag(reg)``, ``g = 2 J^T W r + 2 reg z``),
+        assembled term by term from :meth:`terms`."""
+        del curvature  # plain squares: IRLS and exact curvature agree
         t0 = time.perf_counter()
         pose, trans, shared = x
         F, B = pose.shape[:2]
         n = 3 * B + 3
-        dtype = pose.dtype
         jac = rig_jacobians(self.rig_at(shared, self.solve_shared), pose, trans, subtree=self.subtree)
         t1 = time.perf_counter()
-        w = self.weights
-        r = (jac.keypoints - self.targets).reshape(F, -1)  # (F, 51)
         Jf = torch.cat([jac.d_pose.reshape(F, -1, 3 * B), jac.d_translation.reshape(1, -1, 3).expand(F, -1, 3)], -1)  # (F, 51, n)
-        wJ = w[..., None] * Jf
-        z = torch.cat([pose.reshape(F, -1), trans], 1)
-        D = Jf.transpose(1, 2) @ wJ + torch.diag(self.reg)
-        g = torch.einsum("fri,fr->fi", wJ, r) + self.reg * z
-        if self.solve_shared:
-            free = self.free.to(dtype)
-            Js = jac.d_shape.reshape(F, -1, shared.shape[0]) * free  # fixed shape: zero columns
-            Cs = wJ.transpose(1, 2) @ Js
-            E = torch.einsum("fri,frj->ij", w[..., None] * Js, Js) + torch.diag(self.shared_reg)
-            gs = torch.einsum("frs,fr->s", w[..., None] * Js, r) + self.shared_reg * shared * free
-        else:
-            Cs, E, gs = torch.zeros(F, n, 0, dtype=dtype), torch.zeros(0, 0, dtype=dtype), torch.zeros(0, dtype=dtype)
-        system = ArrowSystem(2 * D, torch.zeros(max(F - 1, 0), n, n, dtype=dtype), 2 * Cs, 2 * E, 2 * g, 2 * gs)
+        free = self.free.to(pose.dtype)
+        Js = jac.d_shape.reshape(F, -1, shared.shape[0]) * free if self.solve_shared else None  # held: zero columns
+        acc = Accumulator(F, n, shared.shape[0] if self.solve_shared else 0, pose.dtype)
+        for term in self.terms(x, jac.keypoints):
+            (block,) = term.blocks
+            d, c = block.derivatives("exact")
+            d, c = term.weight * d, term.weight * c
+            if block.space == "points":
+                acc.unary(Jf, Js, d, c)
+            elif block.space == "unknowns":
+                acc.own(d, c)
+            elif self.solve_shared:  # "shape": a held entry gets no gradient, so no step
+                acc.shared(d * free, c, F)
         t2 = time.perf_counter()
-        return system, current if current is not None else self.evaluate(x), {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
+        return acc.system(), current if current is not None else self.evaluate(x), {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
 
     def retract(self, x, dz: torch.Tensor, db: torch.Tensor):
         """The step, its rotations taken to canonical vectors (a whole turn moves no joint; only the pose
@@ -450,8 +461,8 @@ def retargeting_problem(
     free = torch.zeros(P, dtype=torch.bool)
     free[:S] = fit_shape
     free[S:] = True
-    shared_reg = torch.full((P,), shape_reg * F, dtype=dtype)
-    shared_reg[S:] = offset_reg * F
+    shared_reg = torch.full((P,), shape_reg, dtype=dtype)  # per frame (the ``shape`` space counts it in every one)
+    shared_reg[S:] = offset_reg
 
     def rig_at(x: torch.Tensor, derivatives: bool):
         rig = body.keypoint_rig(x[:S], "std17", shape_derivatives=derivatives).to(dtype)

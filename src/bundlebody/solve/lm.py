@@ -28,8 +28,10 @@ from bundlebody.solve.problem import BodyParams, EnergyBreakdown, Problem, energ
 from bundlebody.solve.residuals import PriorTerm
 
 
-class _Accumulator:
-    """Gauss-Newton blocks being summed term by term (see ``blocks.ArrowSystem``)."""
+class Accumulator:
+    """Gauss-Newton blocks being summed term by term (see ``blocks.ArrowSystem``): ``T`` frames of ``n``
+    unknowns, a shared block of ``S``. Each method adds one residual space's rows (``solve.residuals.SPACES``)
+    from their derivative and curvature weights (``Block.derivatives``, energy weights folded in)."""
 
     def __init__(self, T: int, n: int, S: int, dtype: torch.dtype) -> None:
         self.D = torch.zeros(T, n, n, dtype=dtype)
@@ -49,6 +51,17 @@ class _Accumulator:
         if Jb is not None:
             self.C.baddbmm_(Jw.transpose(1, 2), Jb)
             self._shape_terms(Jb, d, w)
+
+    def own(self, d: torch.Tensor, w: torch.Tensor) -> None:
+        """``unknowns`` rows ``z_t - target``: their Jacobian is the identity on frame t's unknowns; ``d, w (T, n)``."""
+        self.D.diagonal(dim1=1, dim2=2).add_(w)
+        self.gz.add_(d)
+
+    def shared(self, d: torch.Tensor, w: torch.Tensor, frames: torch.Tensor | float) -> None:
+        """``shape`` rows ``b - target`` (``d, w (1, S)``), counted in ``frames`` frames (eq. 8's sum over t):
+        the identity on the shared block."""
+        self.gb += frames * d[0]
+        self.E += torch.diag(frames * w[0])
 
     def pair(self, J: torch.Tensor, Jb: torch.Tensor | None, d: torch.Tensor, w: torch.Tensor) -> None:
         """Residuals ``f(z_t) - f(z_t-1)`` for t = 1..T-1: per-frame ``J (T, m, n)``, ``Jb (T, m, S)`` of f;
@@ -218,7 +231,7 @@ def linearise(
     s = params.camera[:, 0]
     perspective = problem.focal is not None
     # Weak perspective: every keypoint term lives on the rows of X (3K), 2D rows being s X_xy + t (see
-    # _Accumulator.keypoint_terms). Perspective: the 2D terms get their own image rows (image_terms).
+    # Accumulator.keypoint_terms). Perspective: the 2D terms get their own image rows (image_terms).
     r3 = 3 * K
     P = jac.d_pose.reshape(T, r3, 3 * B)
     Q = jac.d_shape.reshape(T, r3, S)
@@ -236,7 +249,7 @@ def linearise(
         out[..., :2] = v.reshape(v.shape[0], K, 2)
         return out.reshape(v.shape[0], r3)
 
-    acc = _Accumulator(T, n, S, X.dtype)
+    acc = Accumulator(T, n, S, X.dtype)
     if current is None:
         current = energy(problem, params, rig, keypoints_3d=X)
     r2 = 2 * K if perspective else r3
@@ -256,9 +269,7 @@ def linearise(
         for block in term.blocks:
             d, c = block.derivatives(curvature)
             if block.space == "shape":  # one row set, counted in every (untruncated) frame
-                k = active.sum()
-                acc.gb += k * d[0]
-                acc.E += torch.diag(k * c[0])
+                acc.shared(d, c, active.sum())
             elif block.space == "camera_pair":
                 _camera_pair(acc, active[1:, None] * d, active[1:, None] * c, problem.camera_unit, n)
             else:
@@ -278,7 +289,7 @@ def linearise(
     return acc.system(), current, {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
 
 
-def _camera_pair(acc: _Accumulator, d: torch.Tensor, c: torch.Tensor, unit: float, n: int) -> None:
+def _camera_pair(acc: Accumulator, d: torch.Tensor, c: torch.Tensor, unit: float, n: int) -> None:
     """Rows ``(camera_t - camera_t-1) / unit`` (``d, c (T-1, 3)``) on the camera columns of frames t and t-1."""
     T = d.shape[0] + 1
     J = torch.zeros(T, 3, n, dtype=d.dtype)

@@ -19,7 +19,13 @@ Spaces, and the residual rows' shapes (``T`` frames, ``K`` keypoints, ``S`` shap
 * ``image``: ``(T, 2K)`` the projected keypoints ``x_t`` minus a target (reference px);
 * ``points_pair``: ``(T - 1, 3K)`` ``X_t - X_t-1``; ``image_pair``: ``(T - 1, 2K)`` ``x_t - x_t-1``;
 * ``camera_pair``: ``(T - 1, 3)`` ``(camera_t - camera_t-1) / unit`` (normalised camera units);
-* ``shape``: ``(1, S)`` the shape minus its initial value, counted once in every frame (eq. 8's sum over t).
+* ``shape``: ``(1, S)`` the shape (the shared block) minus a target, counted once in every frame (eq. 8's sum
+  over t);
+* ``unknowns``: ``(T, n)`` a frame's own unknowns ``z_t`` minus a target (a Tikhonov term; Jacobian: identity).
+
+The video energy's terms live in the first six; retargeting's (``motion.retarget``: joints in ``points``, its
+regularisers in ``unknowns`` and ``shape``) are built from the same blocks and assembled by the same
+accumulator (``solve.lm.Accumulator``).
 
 A pair row ``(t-1, t)`` belongs to frame t (frame 0 has none).
 """
@@ -34,7 +40,7 @@ import torch
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.energy.robust import Robust
 
-SPACES = ("points", "image", "points_pair", "image_pair", "camera_pair", "shape")
+SPACES = ("points", "image", "points_pair", "image_pair", "camera_pair", "shape", "unknowns")
 
 
 @dataclass(frozen=True)
