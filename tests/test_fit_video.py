@@ -20,21 +20,30 @@ def multi_person(shared_data):
 
 
 def test_fit_video_writes_the_documented_layout(multi_person, tmp_path_factory):
+    import time
+
+    from bundlebody.dataset.selection import inlier_mask
+
     out = tmp_path_factory.mktemp("video")
+    started = time.perf_counter()
     result = runner.invoke(app, ["fit", str(multi_person), "--out", str(out), "--max-frames", "12", "--max-iters", "15", "--quiet"])
+    wall = time.perf_counter() - started
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 12 and summary["preset"] == "h36m"
     assert summary["focal_px"] == max(summary["image_size"])  # --focal auto: perspective, the longest side
     assert len(summary["tracks"]) >= 2  # three people walk through this clip
-    for key in ("detect_s", "track_s", "fit_s", "render_s"):
-        assert summary["timings"][key] >= 0
+    stages = [summary["timings"][key] for key in ("detect_s", "track_s", "fit_s", "render_s")]
+    assert all(t > 0 for t in stages) and sum(stages) <= wall, (stages, wall)  # each stage ran, inside the run
     for track in summary["tracks"]:
         fits = read_fits(out / track["fits"])
         span = track["last_frame"] - track["first_frame"] + 1  # a track is fitted over its own span
         assert fits["keypoints3d"].shape == (span, 17, 3) and np.isfinite(fits["keypoints3d"]).all()
         assert json.loads((out / "tracks" / str(track["id"]) / "summary.json").read_text())["frames"] == span
-        assert 0 <= track["inlier_frames"] <= 12
+        # the paper's inlier test, recomputed from the written projections and detections (kinetics' 5 px hinge,
+        # tau_R 50: the rule every track is selected by), on the frames the person was observed
+        expected = inlier_mask(fits["keypoints2d"], fits["observed2d"], tuple(summary["image_size"])) & fits["observed"]
+        assert track["inlier_mask"] == expected.astype(int).tolist() and track["inlier_frames"] == int(expected.sum())
     assert (out / "overlay.mp4").stat().st_size > 1000 and (out / "contact_sheet.png").stat().st_size > 1000
     assert summary["overlay_style"] == "mesh"  # the fitted bodies are drawn (tests/viz/test_mesh.py checks the pixels)
     assert (out / "detections.npz").exists()

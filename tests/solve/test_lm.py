@@ -110,7 +110,7 @@ def test_gradient_matches_autograd_with_linear_huber_regions(anny32, prior, curv
     assert float(current.total) == pytest.approx(float(total), rel=1e-13)
     assert _relative(g, g_auto) < 1e-9
     assert (g - g_auto).abs().max().item() < 1e-9 * g_auto.abs().max().item()
-    assert timing["jacobian_s"] >= 0 and timing["assembly_s"] >= 0
+    assert timing["jacobian_s"] > 0 and timing["assembly_s"] > 0  # both stages timed
 
 
 def test_gradient_matches_autograd_kinetics_with_truncation(anny32, prior) -> None:
