@@ -3,10 +3,10 @@ engine's own pseudo-labels?
 
 1. **pool** -- an unlabelled pool the base lifter never trained on: every sequence of the HDM05 actors other
    than the held-out ``dg`` (``bd``, ``bk``, ``mm``), seen by three seeded virtual cameras each with the
-   ``detector`` observation model (10 fps, <= 300 frames), written as keypoint JSON exactly as
+   ``detector`` observation model (10 fps unless ``--pool-fps``, <= 30 s), written as keypoint JSON exactly as
    ``bundlebody benchmark mocap PATHS --write-observations DIR`` writes them; their 3D is kept aside
    (``truth.npz``), used only by the oracle row.
-2. **build** -- ``bundlebody dataset build OBS --out POOL --keep-rejected --min-track-frames 10`` (plus any ``--real`` dataset
+2. **build** -- ``bundlebody dataset build OBS --out POOL --keep-rejected --min-track-frames N`` (1 s: 10 at 10 fps; plus any ``--real`` dataset
    built the same way from real clips).
 3. **train** -- ``bundlebody init train --pseudo-labels POOL ... --seed S --out L.pt`` for each row and seed
    (two at a time, one thread each):
@@ -57,9 +57,10 @@ SHARED = ROOT.parent / "shared" / "data"
 BIN = Path(sys.executable).parent
 POOL_ACTORS = ("hdm05_bd", "hdm05_bk", "hdm05_mm")
 HELD_OUT_ACTOR = "hdm05_dg"
-FPS, MAX_FRAMES = 10.0, 300
+FPS, MAX_FRAMES = 10.0, 300  # the held-out sets' rate and length (and the pool's unless --pool-fps)
+MAX_SECONDS = MAX_FRAMES / FPS
 CAMERAS = 3  # virtual cameras per pool sequence (HDM05 takes are short: 2.3 s on average)
-MIN_TRACK_FRAMES = 10  # dataset build --min-track-frames (1 s at 10 fps; the default 25 drops most takes)
+MIN_TRACK_SECONDS = 1.0  # dataset build --min-track-frames at the pool's rate (10 at 10 fps; the default 25 drops most takes)
 EVAL_ROWS = ("init", "E_R+E_P+E_T")
 TRAIN_ROWS = {
     "p10": ["--pseudo-fraction", "0.1"],
@@ -133,12 +134,12 @@ def _pool_part(args: tuple[list[tuple[int, str]], str]) -> dict[str, np.ndarray]
     from bundlebody.body.anny import AnnyBody
     from bundlebody.experiments.mocap_benchmark import make_benchmark_clip, write_observations
 
-    items, obs = args
+    items, obs, fps = args
     torch.set_num_threads(1)
     body = AnnyBody(dtype=torch.float64)
     truth = {}
     for seed, path in items:
-        clip = make_benchmark_clip(body, Path(path), "detector", FPS, seed=seed, max_frames=MAX_FRAMES)
+        clip = make_benchmark_clip(body, Path(path), "detector", fps, seed=seed, max_frames=round(MAX_SECONDS * fps))
         name = f"{clip.name}__cam{seed % CAMERAS}"
         written = write_observations(clip, Path(obs) / "staging")
         os.replace(written, Path(obs) / f"{name}.json")
@@ -147,17 +148,32 @@ def _pool_part(args: tuple[list[tuple[int, str]], str]) -> dict[str, np.ndarray]
     return truth
 
 
-def stage_pool(work: Path, mocap: Path, jobs: int) -> None:
+def pool_fps(work: Path, requested: float) -> float:
+    """The pool's frame rate, written into ``work`` when the pool is made: a rerun keeps it (a different
+    ``--pool-fps`` on an existing pool is refused)."""
+    stamp = work / "pool_fps.txt"
+    if not stamp.exists():
+        if (work / "truth.npz").exists():  # a pool made before the stamp: 10 fps
+            stamp.write_text(f"{FPS}\n")
+        else:
+            stamp.write_text(f"{requested}\n")
+    fps = float(stamp.read_text())
+    if fps != requested:
+        raise SystemExit(f"{work} holds a pool at {fps:g} fps; --pool-fps {requested:g} needs another --work")
+    return fps
+
+
+def stage_pool(work: Path, mocap: Path, jobs: int, fps: float) -> None:
     if (work / "truth.npz").exists():
         return
     from multiprocessing import get_context
 
     files = hdm05_files(mocap, POOL_ACTORS)
-    log(f"pool: {len(files)} HDM05 sequences of {', '.join(POOL_ACTORS)} through virtual cameras")
+    log(f"pool: {len(files)} HDM05 sequences of {', '.join(POOL_ACTORS)} through virtual cameras at {fps:g} fps")
     items = [(1000 + CAMERAS * i + k, str(f)) for i, f in enumerate(files) for k in range(CAMERAS)]
     parts = [items[k::jobs] for k in range(jobs)]
     with get_context("spawn").Pool(jobs) as pool:
-        truths = pool.map(_pool_part, [(p, str(work / "obs")) for p in parts])
+        truths = pool.map(_pool_part, [(p, str(work / "obs"), fps) for p in parts])
     merged = {k: v for t in truths for k, v in t.items()}
     (work / "obs" / "staging").rmdir()
     np.savez_compressed(work / "truth.partial.npz", **merged)
@@ -175,8 +191,9 @@ def run(cmd: list[str], logfile: Path) -> None:
 def build(work: Path, out: Path, workers: int, lifter: Path | None = None) -> None:
     if (out / "dataset.json").exists():
         return
+    fps = float((work / "pool_fps.txt").read_text())
     cmd = [str(BIN / "bundlebody"), "dataset", "build", str(work / "obs"), "--out", str(out), "--workers", str(workers), "--keep-rejected",
-           "--min-track-frames", str(MIN_TRACK_FRAMES)]
+           "--min-track-frames", str(round(MIN_TRACK_SECONDS * fps))]
     if lifter is not None:
         cmd += ["--lifter", str(lifter)]
     run(cmd, work / f"{out.name}.log")
@@ -438,6 +455,7 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--stop-after", choices=["pool", "build", "train", "eval"], default=None)
+    p.add_argument("--pool-fps", type=float, default=FPS, help="the pool's frame rate (the held-out sets stay at 10 fps)")
     sub = p.add_subparsers(dest="internal")
     o = sub.add_parser("_custom")
     o.add_argument("--row", choices=["oracle", *CUSTOM_ROWS], required=True)
@@ -449,7 +467,8 @@ def main() -> None:
         stage_custom(a.work, a.mocap, a.row, a.seed, a.dataset)
         return
     t0 = time.perf_counter()
-    stage_pool(a.work, a.mocap, a.jobs)
+    fps = pool_fps(a.work, a.pool_fps)
+    stage_pool(a.work, a.mocap, a.jobs, fps)
     if a.stop_after == "pool":
         return
     build(a.work, a.work / "pool", a.workers)
@@ -480,7 +499,7 @@ def main() -> None:
             quality["round 3 (round2_s0's fits)"] = label_quality(a.work, a.work / "pool_round3", {"base lifter": None})
         quality_file.write_text(json.dumps(quality, indent=1))
     quality = json.loads(quality_file.read_text())
-    summary = {"pool_actors": POOL_ACTORS, "held_out_actor": HELD_OUT_ACTOR, "fps": FPS, "max_frames": MAX_FRAMES,
+    summary = {"pool_actors": POOL_ACTORS, "held_out_actor": HELD_OUT_ACTOR, "fps": FPS, "max_frames": MAX_FRAMES, "pool_fps": fps,
                "datasets": [str(d) for d in datasets], "pool": json.loads((a.work / "pool" / "dataset.json").read_text()).get("counts"),
                "train_seconds": seconds, "label_quality": quality, "eval": results, **out,
                "seconds": time.perf_counter() - t0}  # fmt: skip
