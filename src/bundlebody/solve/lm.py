@@ -63,22 +63,18 @@ class Accumulator:
         self.gb += frames * d[0]
         self.E += torch.diag(frames * w[0])
 
-    def pair(self, J: torch.Tensor, Jb: torch.Tensor | None, d: torch.Tensor, w: torch.Tensor) -> None:
-        """Residuals ``f(z_t) - f(z_t-1)`` for t = 1..T-1: per-frame ``J (T, m, n)``, ``Jb (T, m, S)`` of f;
-        ``d, w (T-1, m)`` for the pairs."""
-        A, P = J[1:], J[:-1]  # d r / d z_t and -d r / d z_t-1
-        At, Pt = A.transpose(1, 2), P.transpose(1, 2)
-        Aw, Pw = A * w[..., None], P * w[..., None]
-        self.D[1:].baddbmm_(At, Aw)
-        self.D[:-1].baddbmm_(Pt, Pw)
-        self.L.baddbmm_(At, Pw, alpha=-1.0)
-        self.gz[1:].add_(torch.bmm(At, d[..., None]).squeeze(-1))
-        self.gz[:-1].sub_(torch.bmm(Pt, d[..., None]).squeeze(-1))
-        if Jb is not None:
-            Bd = Jb[1:] - Jb[:-1]  # (T-1, m, S)
-            self.C[1:].baddbmm_(Aw.transpose(1, 2), Bd)
-            self.C[:-1].baddbmm_(Pw.transpose(1, 2), Bd, alpha=-1.0)
-            self._shape_terms(Bd, d, w)
+    def own_steps(self, d: torch.Tensor, w: torch.Tensor, columns: slice, unit: float) -> None:
+        """Rows ``(z_t - z_t-1)[columns] / unit`` for t = 1..T-1 (``d, w (T-1, m)``): steps of some of a frame's
+        own unknowns, whose Jacobian is ``1 / unit`` on those columns of frame t and ``-1 / unit`` of frame t-1
+        (added straight onto the diagonals: as products of mostly-zero Jacobians they cost more than the rest)."""
+        k = 1.0 / unit
+        cw, cd = w * (k * k), d * k
+        own = self.D.diagonal(dim1=1, dim2=2)[:, columns]  # (T, m) views
+        own[1:] += cw
+        own[:-1] += cw
+        self.L.diagonal(dim1=1, dim2=2)[:, columns] -= cw
+        self.gz[1:, columns] += cd
+        self.gz[:-1, columns] -= cd
 
     def keypoint_terms(
         self,
@@ -122,9 +118,11 @@ class Accumulator:
         D = self.D
         # (products into fresh tensors, then one strided add: baddbmm_ into a block view loops per frame)
         D[:, :nb, :nb] += torch.bmm(Pt, P * ((W3 + sc * sc * W2) if image else W3)[..., None])
-        self.gz[:, :nb] += torch.bmm(Pt, ((G3 + sc * G2) if image else G3)[..., None]).squeeze(-1)
+        # (skinny products are taken row-first, as (v^T P)^T: torch's batched product is several times slower
+        # with the transposed P on the left than with P on the right)
+        self.gz[:, :nb] += torch.bmm(((G3 + sc * G2) if image else G3)[:, None], P)[:, 0]
         if image:
-            pose_camera = torch.bmm(Pt, cam * (sc * W2)[..., None])  # (T, 3B, 3)
+            pose_camera = torch.bmm((cam * (sc * W2)[..., None]).transpose(1, 2), P).transpose(1, 2)  # (T, 3B, 3)
             D[:, :nb, nb:] += pose_camera
             D[:, nb:, :nb] += pose_camera.transpose(1, 2)
             D[:, nb:, nb:] += torch.bmm(camt, cam * W2[..., None])
@@ -146,7 +144,7 @@ class Accumulator:
             if image:
                 p2w = pair2[1]
                 L[:, :nb, :nb] -= torch.bmm(Pt[1:], P[:-1] * (p3w + sa * sb * p2w)[..., None])
-                L[:, :nb, nb:] -= torch.bmm(Pt[1:], cam[:-1] * (sa * p2w)[..., None])
+                L[:, :nb, nb:] -= torch.bmm((cam[:-1] * (sa * p2w)[..., None]).transpose(1, 2), P[1:]).transpose(1, 2)
                 L[:, nb:, :nb] -= torch.bmm(camt[1:], P[:-1] * (sb * p2w)[..., None])
                 L[:, nb:, nb:] -= torch.bmm(camt[1:], cam[:-1] * p2w[..., None])
             else:
@@ -158,10 +156,10 @@ class Accumulator:
                 self.E.addmm_((Bd * pw.reshape(-1, 1)).T, Bd)
                 self.gb.addmv_(Bd.T, pd.reshape(-1))
         if image:
-            self.C[:, :nb] += torch.bmm(Pt, M3 + sc[..., None] * M2)
+            self.C[:, :nb] += torch.bmm((M3 + sc[..., None] * M2).transpose(1, 2), P).transpose(1, 2)
             self.C[:, nb:] += torch.bmm(camt, M2)
         else:
-            self.C[:, :nb] += torch.bmm(Pt, M3)
+            self.C[:, :nb] += torch.bmm(M3.transpose(1, 2), P).transpose(1, 2)
 
     def image_terms(
         self,
@@ -186,7 +184,7 @@ class Accumulator:
             G[:-1] -= pd
         Zt = Z.transpose(1, 2)
         self.D += torch.bmm(Zt, Z * W[..., None])
-        self.gz += torch.bmm(Zt, G[..., None]).squeeze(-1)
+        self.gz += torch.bmm(G[:, None], Z)[:, 0]
         S = Q2.shape[-1]
         self.E.addmm_((Q2 * unary[1][..., None]).reshape(-1, S).T, Q2.reshape(-1, S))
         self.gb.addmv_(Q2.reshape(-1, S).T, unary[0].reshape(-1))
@@ -198,7 +196,7 @@ class Accumulator:
             Bd = (Q2[1:] - Q2[:-1]).reshape(-1, S)
             self.E.addmm_((Bd * pw.reshape(-1, 1)).T, Bd)
             self.gb.addmv_(Bd.T, pd.reshape(-1))
-        self.C += torch.bmm(Zt, M)
+        self.C += torch.bmm(M.transpose(1, 2), Z).transpose(1, 2)
 
     def _shape_terms(self, Jb: torch.Tensor, d: torch.Tensor, w: torch.Tensor) -> None:
         S = Jb.shape[-1]
@@ -271,7 +269,7 @@ def linearise(
             if block.space == "shape":  # one row set, counted in every (untruncated) frame
                 acc.shared(d, c, active.sum())
             elif block.space == "camera_pair":
-                _camera_pair(acc, active[1:, None] * d, active[1:, None] * c, problem.camera_unit, n)
+                acc.own_steps(active[1:, None] * d, active[1:, None] * c, slice(n - 3, n), problem.camera_unit)
             else:
                 (gradient, weight), place = rows_of[block.space]
                 scale = (active[1:] if block.space.endswith("_pair") else active)[:, None]
@@ -287,14 +285,6 @@ def linearise(
         acc.keypoint_terms(P, Q, cam, s, unary3, unary2, pair3, pair2)
     t2 = time.perf_counter()
     return acc.system(), current, {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
-
-
-def _camera_pair(acc: Accumulator, d: torch.Tensor, c: torch.Tensor, unit: float, n: int) -> None:
-    """Rows ``(camera_t - camera_t-1) / unit`` (``d, c (T-1, 3)``) on the camera columns of frames t and t-1."""
-    T = d.shape[0] + 1
-    J = torch.zeros(T, 3, n, dtype=d.dtype)
-    J[:, torch.arange(3), n - 3 + torch.arange(3)] = 1.0 / unit
-    acc.pair(J, None, d, c)
 
 
 _SUBTREES: dict[int, torch.Tensor] = {}
