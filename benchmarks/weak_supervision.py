@@ -130,7 +130,7 @@ def hdm05_files(mocap: Path, subjects: tuple[str, ...]) -> list[Path]:
         return [mocap / r["file"] for r in csv.DictReader(f) if r["source"] == "hdm05" and r["subject"] in subjects]
 
 
-def _pool_part(args: tuple[list[tuple[int, str]], str]) -> dict[str, np.ndarray]:
+def _pool_part(args: tuple[list[tuple[int, str]], str, float]) -> dict[str, np.ndarray]:
     from bundlebody.body.anny import AnnyBody
     from bundlebody.experiments.mocap_benchmark import make_benchmark_clip, write_observations
 
@@ -151,6 +151,8 @@ def _pool_part(args: tuple[list[tuple[int, str]], str]) -> dict[str, np.ndarray]
 def pool_fps(work: Path, requested: float) -> float:
     """The pool's frame rate, written into ``work`` when the pool is made: a rerun keeps it (a different
     ``--pool-fps`` on an existing pool is refused)."""
+    if not (0 < requested <= 240):
+        raise SystemExit(f"--pool-fps must be in (0, 240], got {requested:g}")
     stamp = work / "pool_fps.txt"
     if not stamp.exists():
         if (work / "truth.npz").exists():  # a pool made before the stamp: 10 fps

@@ -406,7 +406,7 @@ class _RetargetLeastSquares:
                 acc.unary(Jf, Js, d, c)
             elif block.space == "unknowns":
                 acc.own(d, c)
-            elif self.solve_shared:  # "shape": a held entry gets no gradient, so no step
+            elif block.space == "shape" and self.solve_shared:  # a held entry gets no gradient, so no step
                 acc.shared(d * free, c, F)
         t2 = time.perf_counter()
         return acc.system(), current if current is not None else self.evaluate(x), {"jacobian_s": t1 - t0, "assembly_s": t2 - t1}
