@@ -5,7 +5,10 @@ engine's own pseudo-labels?
    than the held-out ``dg`` (``bd``, ``bk``, ``mm``), seen by three seeded virtual cameras each with the
    ``detector`` observation model (10 fps unless ``--pool-fps``, <= 30 s), written as keypoint JSON exactly as
    ``bundlebody benchmark mocap PATHS --write-observations DIR`` writes them; their 3D is kept aside
-   (``truth.npz``), used only by the oracle row.
+   (``truth.npz``), used only by the oracle row. ``--pool-wrong-person F``: in that share of the takes (seeded)
+   the track shows another person for a while, as an in-the-wild tracker does (``benchmarks/enorm_calibration.py``'s
+   ``wrong person``, a contiguous quarter of the frames, or ``swap``, from the middle on: the take made before it,
+   moved 150-350 px), the corruptions the paper's selection exists to reject; those frames get no truth.
 2. **build** -- ``bundlebody dataset build OBS --out POOL --keep-rejected --min-track-frames N`` (1 s: 10 at 10 fps; plus any ``--real`` dataset
    built the same way from real clips).
 3. **train** -- ``bundlebody init train --pseudo-labels POOL ... --seed S --out L.pt`` for each row and seed
@@ -60,6 +63,7 @@ HELD_OUT_ACTOR = "hdm05_dg"
 FPS, MAX_FRAMES = 10.0, 300  # the held-out sets' rate and length (and the pool's unless --pool-fps)
 MAX_SECONDS = MAX_FRAMES / FPS
 CAMERAS = 3  # virtual cameras per pool sequence (HDM05 takes are short: 2.3 s on average)
+WRONG_PERSON = ("wrong person", "swap")  # --pool-wrong-person's corruptions (benchmarks/enorm_calibration.py)
 MIN_TRACK_SECONDS = 1.0  # dataset build --min-track-frames at the pool's rate (10 at 10 fps; the default 25 drops most takes)
 EVAL_ROWS = ("init", "E_R+E_P+E_T")
 TRAIN_ROWS = {
@@ -130,42 +134,49 @@ def hdm05_files(mocap: Path, subjects: tuple[str, ...]) -> list[Path]:
         return [mocap / r["file"] for r in csv.DictReader(f) if r["source"] == "hdm05" and r["subject"] in subjects]
 
 
-def _pool_part(args: tuple[list[tuple[int, str]], str, float]) -> dict[str, np.ndarray]:
+def _pool_part(args: tuple[list[tuple[int, str]], str, float, float]) -> dict[str, np.ndarray]:
+    from dataclasses import replace
+
     from bundlebody.body.anny import AnnyBody
     from bundlebody.experiments.mocap_benchmark import make_benchmark_clip, write_observations
+    from enorm_calibration import corrupt  # the in-the-wild corruptions E_norm was calibrated on
 
-    items, obs, fps = args
+    items, obs, fps, wrong_person = args
     torch.set_num_threads(1)
     body = AnnyBody(dtype=torch.float64)
     truth = {}
+    previous = None  # the bystander a corrupted clip shows: the take made before it
     for seed, path in items:
         clip = make_benchmark_clip(body, Path(path), "detector", fps, seed=seed, max_frames=round(MAX_SECONDS * fps))
         name = f"{clip.name}__cam{seed % CAMERAS}"
+        valid, kind, own = clip.valid.copy(), "clean", clip.observations
+        rng = np.random.default_rng(seed)
+        if previous is not None and len(own) > 2 and rng.random() < wrong_person:
+            kind = WRONG_PERSON[int(rng.integers(len(WRONG_PERSON)))]
+            clip = replace(clip, observations=corrupt(own, previous, kind, rng))
+            valid &= ~(clip.observations != own).any((1, 2))  # another person's frames have no truth of this one
+        previous = own
         written = write_observations(clip, Path(obs) / "staging")
         os.replace(written, Path(obs) / f"{name}.json")
         truth[f"{name}/keypoints_3d"] = clip.retargeted_coco.astype(np.float32)
-        truth[f"{name}/valid"] = clip.valid
+        truth[f"{name}/valid"] = valid
+        truth[f"{name}/corruption"] = np.array(kind)
     return truth
 
 
-def pool_fps(work: Path, requested: float) -> float:
-    """The pool's frame rate, written into ``work`` when the pool is made: a rerun keeps it (a different
-    ``--pool-fps`` on an existing pool is refused)."""
-    if not (0 < requested <= 240):
-        raise SystemExit(f"--pool-fps must be in (0, 240], got {requested:g}")
-    stamp = work / "pool_fps.txt"
+def pool_setting(work: Path, name: str, requested: float, before: float) -> float:
+    """A pool setting (``fps``, ``wrong_person``), written into ``work`` when the pool is made: a rerun keeps it,
+    and a different value on an existing pool is refused (``before``: what a pool made before the stamp had)."""
+    stamp = work / f"pool_{name}.txt"
     if not stamp.exists():
-        if (work / "truth.npz").exists():  # a pool made before the stamp: 10 fps
-            stamp.write_text(f"{FPS}\n")
-        else:
-            stamp.write_text(f"{requested}\n")
-    fps = float(stamp.read_text())
-    if fps != requested:
-        raise SystemExit(f"{work} holds a pool at {fps:g} fps; --pool-fps {requested:g} needs another --work")
-    return fps
+        stamp.write_text(f"{before if (work / 'truth.npz').exists() else requested}\n")
+    value = float(stamp.read_text())
+    if value != requested:
+        raise SystemExit(f"{work} holds a pool with {name} {value:g}; --pool-{name.replace('_', '-')} {requested:g} needs another --work")
+    return value
 
 
-def stage_pool(work: Path, mocap: Path, jobs: int, fps: float) -> None:
+def stage_pool(work: Path, mocap: Path, jobs: int, fps: float, wrong_person: float) -> None:
     if (work / "truth.npz").exists():
         return
     from multiprocessing import get_context
@@ -175,7 +186,7 @@ def stage_pool(work: Path, mocap: Path, jobs: int, fps: float) -> None:
     items = [(1000 + CAMERAS * i + k, str(f)) for i, f in enumerate(files) for k in range(CAMERAS)]
     parts = [items[k::jobs] for k in range(jobs)]
     with get_context("spawn").Pool(jobs) as pool:
-        truths = pool.map(_pool_part, [(p, str(work / "obs"), fps) for p in parts])
+        truths = pool.map(_pool_part, [(p, str(work / "obs"), fps, wrong_person) for p in parts])
     merged = {k: v for t in truths for k, v in t.items()}
     (work / "obs" / "staging").rmdir()
     np.savez_compressed(work / "truth.partial.npz", **merged)
@@ -458,6 +469,8 @@ def main() -> None:
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--stop-after", choices=["pool", "build", "train", "eval"], default=None)
     p.add_argument("--pool-fps", type=float, default=FPS, help="the pool's frame rate (the held-out sets stay at 10 fps)")
+    p.add_argument("--pool-wrong-person", type=float, default=0.0,
+                   help="share of the pool's takes whose track shows another person for a while (a quarter of it, or from the middle on)")
     sub = p.add_subparsers(dest="internal")
     o = sub.add_parser("_custom")
     o.add_argument("--row", choices=["oracle", *CUSTOM_ROWS], required=True)
@@ -469,8 +482,13 @@ def main() -> None:
         stage_custom(a.work, a.mocap, a.row, a.seed, a.dataset)
         return
     t0 = time.perf_counter()
-    fps = pool_fps(a.work, a.pool_fps)
-    stage_pool(a.work, a.mocap, a.jobs, fps)
+    if not (0 < a.pool_fps <= 240):
+        raise SystemExit(f"--pool-fps must be in (0, 240], got {a.pool_fps:g}")
+    if not (0 <= a.pool_wrong_person <= 1):
+        raise SystemExit(f"--pool-wrong-person must be in [0, 1], got {a.pool_wrong_person:g}")
+    fps = pool_setting(a.work, "fps", a.pool_fps, FPS)
+    wrong_person = pool_setting(a.work, "wrong_person", a.pool_wrong_person, 0.0)
+    stage_pool(a.work, a.mocap, a.jobs, fps, wrong_person)
     if a.stop_after == "pool":
         return
     build(a.work, a.work / "pool", a.workers)
@@ -501,7 +519,7 @@ def main() -> None:
             quality["round 3 (round2_s0's fits)"] = label_quality(a.work, a.work / "pool_round3", {"base lifter": None})
         quality_file.write_text(json.dumps(quality, indent=1))
     quality = json.loads(quality_file.read_text())
-    summary = {"pool_actors": POOL_ACTORS, "held_out_actor": HELD_OUT_ACTOR, "fps": FPS, "max_frames": MAX_FRAMES, "pool_fps": fps,
+    summary = {"pool_actors": POOL_ACTORS, "held_out_actor": HELD_OUT_ACTOR, "fps": FPS, "max_frames": MAX_FRAMES, "pool_fps": fps, "pool_wrong_person": wrong_person,
                "datasets": [str(d) for d in datasets], "pool": json.loads((a.work / "pool" / "dataset.json").read_text()).get("counts"),
                "train_seconds": seconds, "label_quality": quality, "eval": results, **out,
                "seconds": time.perf_counter() - t0}  # fmt: skip
