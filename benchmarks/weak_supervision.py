@@ -170,10 +170,15 @@ def pool_setting(work: Path, name: str, requested: float, before: float) -> floa
     stamp = work / f"pool_{name}.txt"
     if not stamp.exists():
         stamp.write_text(f"{before if (work / 'truth.npz').exists() else requested}\n")
-    value = float(stamp.read_text())
+    value = stamped(work, name)
     if value != requested:
         raise SystemExit(f"{work} holds a pool with {name} {value:g}; --pool-{name.replace('_', '-')} {requested:g} needs another --work")
     return value
+
+
+def stamped(work: Path, name: str) -> float:
+    """The pool setting :func:`pool_setting` wrote into ``work``."""
+    return float((work / f"pool_{name}.txt").read_text())
 
 
 def stage_pool(work: Path, mocap: Path, jobs: int, fps: float, wrong_person: float) -> None:
@@ -204,7 +209,7 @@ def run(cmd: list[str], logfile: Path) -> None:
 def build(work: Path, out: Path, workers: int, lifter: Path | None = None) -> None:
     if (out / "dataset.json").exists():
         return
-    fps = float((work / "pool_fps.txt").read_text())
+    fps = stamped(work, "fps")
     cmd = [str(BIN / "bundlebody"), "dataset", "build", str(work / "obs"), "--out", str(out), "--workers", str(workers), "--keep-rejected",
            "--min-track-frames", str(round(MIN_TRACK_SECONDS * fps))]
     if lifter is not None:
