@@ -7,7 +7,10 @@ section 1 benchmark and the weak-supervision evaluation use actor dg and held-ou
 every clip from the shipped lifter with ``E_R+E_P+E_T`` under the default ``h36m`` weights with the listed
 thresholds changed, and prints the frame-weighted MPJPE / PA-MPJPE (mm) of the initialisation and the fit.
 
-    OMP_NUM_THREADS=1 python benchmarks/robust_thresholds.py --observation detector|gt [--stride 6] [--json OUT]
+    OMP_NUM_THREADS=1 python benchmarks/robust_thresholds.py --observation detector|gt [--stride 6] [--only huber|lambda] [--json OUT]
+
+The ``lambda`` rows vary the pull to the lifter and the pose prior's weight instead (docs/RESULTS.md, "Trusting
+the lifter per keypoint").
 
 Reported figures (held-out mocap, Pose2Sim) come from ``bundlebody benchmark mocap`` and
 ``benchmarks/pose2sim_check.py`` with the chosen setting (docs/RESULTS.md, "Robust functions").
@@ -58,6 +61,12 @@ def variants() -> dict:
         "huber_2d 3, huber_shape 0.2": replace(h, huber_2d=3.0, huber_shape=0.2),
         "huber_2d 3, huber_shape 5": replace(h, huber_2d=3.0, huber_shape=5.0),
     })
+    # A weaker pull to the lifter (lambda_I; h36m: 10) and a stronger pose prior (lambda_J; h36m: 1e-4), 2026-12-22:
+    # large gains here that did not carry over to the held-out sets (docs/RESULTS.md, "Trusting the lifter per keypoint").
+    rows.update({f"lambda_I {i:g}, lambda_J {j:g}" + (f", lambda_1 {l:g}" if l != 5 else ""): replace(h, lambda_I=float(i), lambda_J=float(j), lambda_1=float(l))
+                 for i, j, l in ((10, 1e-3, 5), (10, 1e-2, 5), (30, 1e-4, 5), (5, 1e-3, 5), (3, 1e-4, 5), (3, 1e-3, 5), (3, 3e-3, 5), (2, 1e-3, 5),
+                                 (2, 3e-3, 5), (1, 1e-4, 5), (1, 3e-4, 5), (1, 1e-3, 5), (1, 3e-3, 5), (0.5, 1e-3, 5), (0.3, 1e-3, 5),
+                                 (10, 1e-4, 20), (10, 1e-4, 1), (3, 1e-4, 20), (3, 1e-3, 10), (3, 1e-3, 2.5), (1, 1e-3, 10))})  # fmt: skip
     return rows
 
 
@@ -65,7 +74,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--observation", default="detector", choices=["detector", "gt"])
     parser.add_argument("--stride", type=int, default=6, help="every N-th tuning file (default 6)")
-    parser.add_argument("--only", default=None, help="semicolon-separated substrings of row names")
+    parser.add_argument("--only", default=None, help="semicolon-separated substrings of row names (e.g. 'huber' or 'lambda')")
     parser.add_argument("--mocap", type=Path, default=MOCAP)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)

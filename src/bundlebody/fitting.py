@@ -146,6 +146,7 @@ def fit_keypoints(
     focal_px: float | None = None,
     candidate_inits: list[BodyParams] | None = None,
     candidate_init_frames: torch.Tensor | None = None,
+    init_weights: torch.Tensor | None = None,
 ) -> Fit:
     """Fit one person's clip. ``keypoints (T, 17, 3)`` [x, y, conf] image px (conf 0 = missing).
 
@@ -154,6 +155,8 @@ def fit_keypoints(
     inner min (:func:`bundlebody.solve.problem.make_problem`).
     ``focal_px``: project with a perspective camera of this focal length (image px) about the image centre
     (:func:`bundlebody.camera.project`); None: weak perspective, as the paper.
+    ``init_weights (T, 17)`` in [0, 1]: E_I's weight of each initial keypoint (None: 1; e.g.
+    :func:`bundlebody.init.lifter.keypoint_trust` of the lifter's flip disagreement).
     """
     if keypoints.ndim != 3 or keypoints.shape[1:] != (17, 3):
         raise BundleBodyError(f"keypoints must be (T, 17, 3), got {tuple(keypoints.shape)}", where="keypoints")
@@ -164,7 +167,8 @@ def fit_keypoints(
         init = rest_initialisation(body, keypoints)
     init = positive_camera_scale(init)
     problem = make_problem(body, keypoints[..., :2], keypoints[..., 2], init, weights, image_size, prior=prior, candidates=candidates,
-                           focal_px=focal_px, candidate_inits=candidate_inits, candidate_init_frames=candidate_init_frames)  # fmt: skip
+                           focal_px=focal_px, candidate_inits=candidate_inits, candidate_init_frames=candidate_init_frames,
+                           init_weights=init_weights)  # fmt: skip
     if solver == "lm":
         params, report = solve_lm(problem, config=solver_config, progress=progress)
     elif solver == "lbfgs":

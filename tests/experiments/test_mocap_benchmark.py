@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from bundlebody.cli import app
@@ -66,6 +67,28 @@ def test_rows_and_json_contract(anny32, sequence, tmp_path):
     assert set(report["rows"]) == {"init", "E_R+E_P+E_T"}
     assert report["sequences"][0]["path"] == str(sequence)
     assert set(report["sequences"][0]["rows"]["init"]) >= {"mpjpe_mm", "pa_mpjpe_mm", "accel_mm", "ordinal_depth_acc", "ms_per_frame", "frames"}
+
+
+def test_rows_weight_the_initialisation_per_keypoint(anny32, sequence):
+    """``init_weights``: the hook sees the clip's initialisation; full trust is the plain fit, no trust on every
+    keypoint a different one (E_I's keypoint rows gone), and the init row never changes."""
+    clip = make_benchmark_clip(anny32, sequence, "detector", fps=10, seed=0, max_frames=10)
+    rows = ("init", "E_R+E_P+E_T")
+    seen = []
+
+    def trust(value):
+        def hook(body, keypoints, init):
+            seen.append((keypoints.shape, init.pose.shape))
+            return torch.full(keypoints.shape[:2], value, dtype=torch.float64)
+        return hook
+
+    plain, _ = run_rows(anny32, clip, rest_initialisation, None, rows)
+    full, _ = run_rows(anny32, clip, rest_initialisation, None, rows, init_weights=trust(1.0))
+    none, _ = run_rows(anny32, clip, rest_initialisation, None, rows, init_weights=trust(0.0))
+    assert seen == [((10, 17, 3), (10, len(anny32.optimised_bones), 3))] * 2
+    assert full["E_R+E_P+E_T"]["pa_mpjpe_mm"] == pytest.approx(plain["E_R+E_P+E_T"]["pa_mpjpe_mm"], rel=1e-9)
+    assert abs(none["E_R+E_P+E_T"]["mpjpe_mm"] - plain["E_R+E_P+E_T"]["mpjpe_mm"]) > 0.1
+    assert none["init"]["mpjpe_mm"] == plain["init"]["mpjpe_mm"]
 
 
 def test_bad_benchmark_input(sequence, tmp_path):

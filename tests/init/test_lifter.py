@@ -136,3 +136,38 @@ def test_box_normalisation_is_invariant_to_translation_and_scale():
     assert float(box.abs().max()) == pytest.approx(0.5)
     # Mirroring twice is the identity.
     assert torch.equal(flip_features(flip_features(a.features)), a.features)
+
+
+def test_flip_disagreement_is_mirror_symmetric_and_fills_like_predict(anny64, clip):
+    """The lifter's self-estimate of its error: mirroring the image mirrors it (keypoint k of the mirrored image
+    reads keypoint flip(k) of the original, to Anny's sub-mm asymmetry), frames the lifter cannot use copy their
+    nearest usable frame's, and the trust made from it is 1 at no disagreement and 1/2 at the scale."""
+    from bundlebody.body.model import COCO17_FLIP
+    from bundlebody.init.lifter import keypoint_trust
+
+    lifter = load_lifter()
+    rig = anny64.keypoint_rig(torch.zeros(anny64.shape_dim, dtype=torch.float64), "coco17", shape_derivatives=False).to(torch.float64)
+    kp = _keypoints(clip).to(torch.float64)
+    d = lifter.flip_disagreement(kp, rig)
+    assert d.shape == (kp.shape[0], 17) and d.dtype == torch.float64
+    assert bool((d >= 0).all()) and 0.005 < float(d.mean()) < 0.3  # a real network disagrees a little with itself
+    mirrored = kp[:, list(COCO17_FLIP)].clone()
+    mirrored[..., 0] = 1000.0 - mirrored[..., 0]
+    d_mirrored = lifter.flip_disagreement(mirrored, rig)
+    assert torch.allclose(d_mirrored, d[:, list(COCO17_FLIP)], atol=2e-3)
+    assert not torch.allclose(d, d[:, list(COCO17_FLIP)], atol=2e-3)  # the check above is not trivially true
+
+    holes = kp.clone()
+    holes[[0, 5], :, 2] = 0.0
+    d_holes = lifter.flip_disagreement(holes, rig)
+    assert torch.equal(d_holes[0], d_holes[1]) and torch.equal(d_holes[5], d_holes[4])
+    assert torch.allclose(d_holes[2], d[2], atol=1e-9)
+    holes[:, :, 2] = 0.0
+    with pytest.raises(BundleBodyError, match="no frame"):
+        lifter.flip_disagreement(holes, rig)
+
+    trust = keypoint_trust(torch.tensor([0.0, 0.03, 0.09]), 0.03)
+    assert torch.allclose(trust, torch.tensor([1.0, 0.5, 0.1]))
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(BundleBodyError, match="trust scale"):
+            keypoint_trust(trust, bad)

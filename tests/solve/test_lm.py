@@ -15,6 +15,7 @@ import torch
 from bundlebody.body.rig import rig_keypoints
 from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
 from bundlebody.energy.gmm import fit_gaussian_mixture
+from bundlebody.errors import BundleBodyError
 from bundlebody.eval.synthetic import make_clip, smooth_pose_sequence
 from bundlebody.solve import lm
 from bundlebody.solve.problem import TERM_NAMES, BodyParams, Problem, energy, make_problem
@@ -144,6 +145,38 @@ def test_gradient_matches_autograd_kinetics_with_truncation(anny32, prior) -> No
     dcam = (params.camera[1:] - params.camera[:-1]) / problem.camera_unit
     assert (dcam[[1, 2], 1:].abs() > cap).all()
     assert _relative(g, g_auto) < 1e-9
+
+
+def test_initialisation_weights_scale_each_keypoints_pull(anny32, prior) -> None:
+    """E_I's rows weighted per keypoint (``init_weights``): the gradient still matches autograd, a zero weight
+    removes exactly that keypoint's pull, and bad weights are refused naming the field."""
+    T = 5
+    clip = _clip(anny32, T, seed=2)
+    w = replace(PRESETS["h36m"], huber_3d=0.005)  # many E_I rows in the Huber's linear region
+    trust = torch.rand(T, 17, generator=torch.Generator().manual_seed(7), dtype=f64)
+    trust[1, 3] = 0.0
+    problem = make_problem(anny32, clip.keypoints_2d, clip.confidences, clip.init, w, clip.image_size, prior=prior, init_weights=trust)
+    params = _perturb(problem.init, seed=5)
+    system, current, _ = lm.linearise(problem, params, "exact")
+    _, g = system.dense()
+    total, g_auto = _autograd_energy_and_gradient(problem, params)
+    assert float(current.total) == pytest.approx(float(total), rel=1e-13)
+    assert _relative(g, g_auto) < 1e-9
+
+    plain = _problem(anny32, clip, w, prior)
+    rig = _rig(problem, params.shape)
+    X = rig_keypoints(rig, params.pose)
+    rho = plain.robust_functions()["3d"]
+    per_point = rho.value(X - plain.keypoints_3d_init).sum(-1)  # (T, K) each keypoint's unweighted pull
+    shape_part = energy(plain, params, rig).terms["E_I"] - w.lambda_I * per_point.sum(1)
+    expected = w.lambda_I * (trust * per_point).sum(1) + shape_part
+    assert torch.allclose(energy(problem, params, rig).terms["E_I"], expected, rtol=1e-12, atol=0)
+    assert not torch.allclose(expected, energy(plain, params, rig).terms["E_I"])
+
+    for bad, message in ((trust[:, :5], "init_weights must be"), (trust * 2, "in \\[0, 1\\]"), (trust * float("nan"), "finite")):
+        with pytest.raises(BundleBodyError, match=message) as error:
+            make_problem(anny32, clip.keypoints_2d, clip.confidences, clip.init, w, clip.image_size, init_weights=bad)
+        assert error.value.where == "init_weights"
 
 
 # ----------------------------------------------------------------------------------------------- Gram

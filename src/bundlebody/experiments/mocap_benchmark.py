@@ -213,12 +213,15 @@ def run_rows(
     weights: EnergyWeights = PRESETS["h36m"],
     solver: SolverConfig = SolverConfig(),
     focal_px: float | None = None,
+    init_weights: Callable[[BodyModel, torch.Tensor, BodyParams], torch.Tensor] | None = None,
 ) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
     """Every row on one clip: ``({row: summary}, {row: per-frame MPJPE mm})``; ``focal_px``: fit with a
-    perspective camera of that focal length about the image centre (None: weak perspective)."""
+    perspective camera of that focal length about the image centre (None: weak perspective);
+    ``init_weights(body, keypoints, init) -> (T, 17)``: E_I's weight of each initial keypoint (None: 1)."""
     keypoints = torch.from_numpy(clip.observations)
     t0 = time.perf_counter()
     init = initialise(body, keypoints)
+    trust = None if init_weights is None else init_weights(body, keypoints, init)
     init_seconds = time.perf_counter() - t0
     out, curves = {}, {}
     for row in rows:
@@ -228,7 +231,7 @@ def run_rows(
         else:
             t0 = time.perf_counter()
             w = weights.with_terms(ROW_TERMS[row])
-            result = fit_keypoints(body, keypoints, clip.image_size, w, "lm", solver, init, prior, "h36m", focal_px=focal_px)
+            result = fit_keypoints(body, keypoints, clip.image_size, w, "lm", solver, init, prior, "h36m", focal_px=focal_px, init_weights=trust)
             seconds = time.perf_counter() - t0 + init_seconds
         errors = _row_errors(body, result.params, clip, result.keypoints_3d.numpy())
         out[row] = _summaries([errors], seconds, clip.observations.shape[0])

@@ -30,6 +30,7 @@ The weights file (``bundlebody/data/lifter.pt``) is a ``torch.save`` dict: ``for
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -253,6 +254,29 @@ class Lifter:
         shape = out.shape.to(torch.float64)
         return BodyParams(shape, pose, camera), shape, norm.usable
 
+    @torch.no_grad()
+    def flip_disagreement(self, keypoints: torch.Tensor | np.ndarray, rig) -> torch.Tensor:
+        """``(T, 17)`` m: for each COCO-17 keypoint, how far the network's pose for the image lies from its pose
+        for the mirrored image (mapped back), both posed on ``rig`` (a float64 COCO-17 ``KeypointRig`` at the
+        clip's shape) and centred on their hips' midpoint. Frames the lifter cannot use take their nearest usable
+        frame's value, as :meth:`predict` fills their poses. The lifter's own estimate of its error: on HDM05
+        clips it never trained on the frame's mean ranks its PA-MPJPE with Spearman 0.60 (detector-like noise; 0.70 exact 2D)
+        (docs/RESULTS.md, "Trusting the lifter per keypoint")."""
+        from bundlebody.body.rig import rig_keypoints
+
+        kp = torch.as_tensor(keypoints)
+        if kp.ndim != 3 or kp.shape[1:] != (KEYPOINTS, 3):
+            raise BundleBodyError(f"keypoints must be (T, 17, 3) [x, y, conf], got {tuple(kp.shape)}", where="keypoints")
+        norm = box_normalise(kp.to(torch.float64))
+        if not bool(norm.usable.any()):
+            raise BundleBodyError("no frame has two or more detected keypoints", where="keypoints")
+        features = norm.features.to(torch.float32)
+        poses = []
+        for out in (self.net(features), mirror_output(self.net(flip_features(features)))):
+            X = rig_keypoints(rig, rotmat_to_rotvec(out.rotations.to(torch.float64)))
+            poses.append(X - X[:, [11, 12]].mean(1, keepdim=True))  # COCO-17 hips
+        return (poses[0] - poses[1]).norm(dim=-1)[nearest_valid_frames(norm.usable)]
+
     def predict(self, keypoints: torch.Tensor | np.ndarray) -> BodyParams:
         """``(T, 17, 3)`` ``[x, y, conf]`` px -> BodyParams (clip shape, per-frame pose and px camera), float64.
 
@@ -264,6 +288,15 @@ class Lifter:
         nearest = nearest_valid_frames(usable)
         shape = shapes[usable].median(0).values
         return BodyParams(shape.clone(), frames.pose[nearest].clone(), frames.camera[nearest].clone())
+
+
+def keypoint_trust(disagreement: torch.Tensor, scale_m: float) -> torch.Tensor:
+    """E_I's weight of each initial keypoint from the lifter's flip disagreement ``d`` (m, any shape):
+    ``1 / (1 + (d / scale_m)^2)``, in (0, 1], 1/2 at ``d = scale_m``
+    (:func:`bundlebody.solve.problem.make_problem`'s ``init_weights``)."""
+    if not (math.isfinite(scale_m) and scale_m > 0):
+        raise BundleBodyError(f"the trust scale must be a positive number of metres, got {scale_m}", where="scale_m")
+    return 1.0 / (1.0 + (disagreement / scale_m) ** 2)
 
 
 def _average(a: LifterOutput, b: LifterOutput) -> LifterOutput:

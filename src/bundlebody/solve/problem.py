@@ -74,6 +74,8 @@ class Problem:
         focal: focal length, reference px, for perspective projection (:func:`bundlebody.camera.project`);
             None: weak perspective (the paper's camera).
         principal: ``(2,)`` principal point, reference px (the image centre), used with ``focal``.
+        init_weights: ``(T, K)`` in [0, 1]: how far E_I trusts each initial keypoint (e.g. the lifter's own
+            agreement with its mirrored prediction, :func:`bundlebody.init.lifter.keypoint_trust`); None: 1.
     """
 
     body: BodyModel
@@ -89,6 +91,7 @@ class Problem:
     candidates_3d_init: torch.Tensor | None = None
     focal: float | None = None
     principal: torch.Tensor | None = None
+    init_weights: torch.Tensor | None = None
 
     @property
     def frames(self) -> int:
@@ -138,6 +141,7 @@ def make_problem(
     candidate_inits: list[BodyParams] | None = None,
     focal_px: float | None = None,
     candidate_init_frames: torch.Tensor | None = None,
+    init_weights: torch.Tensor | None = None,
 ) -> Problem:
     """Build a Problem from image-pixel inputs: ``keypoints_2d (T, K, 2)`` px, ``confidences (T, K)``,
     ``init`` with its camera in image px. Missing or non-finite keypoints get confidence 0.
@@ -147,7 +151,7 @@ def make_problem(
     enter the inner min of E_I (each with the clip's frames), ``candidate_init_frames (T, Q)`` bool the frames
     each one is an estimate of somebody in (elsewhere it stands for ``init``; default: every frame);
     ``focal_px``: the camera's focal length in image px for perspective projection about the image centre
-    (None: weak perspective)."""
+    (None: weak perspective); ``init_weights (T, K)`` in [0, 1]: E_I's weight of each initial keypoint (None: 1)."""
     T = keypoints_2d.shape[0]
     if T == 0:
         raise BundleBodyError("the clip has no frames", where="keypoints")
@@ -195,6 +199,13 @@ def make_problem(
                 raise BundleBodyError(f"candidate_init_frames must be ({T}, {len(candidate_inits)}), got {tuple(mask.shape)}",
                                       where="candidate_init_frames")  # fmt: skip
             cand_3d[:, 1:] = torch.where(mask[:, :, None, None], cand_3d[:, 1:], X_init[:, None])
+    trust = None
+    if init_weights is not None:
+        trust = torch.as_tensor(init_weights, dtype=torch.float64)
+        if trust.shape != kp.shape[:2]:
+            raise BundleBodyError(f"init_weights must be {tuple(kp.shape[:2])}, got {tuple(trust.shape)}", where="init_weights")
+        if not bool(torch.isfinite(trust).all()) or bool((trust < 0).any()) or bool((trust > 1).any()):
+            raise BundleBodyError("init_weights must be finite numbers in [0, 1]", where="init_weights")
     return Problem(
         body=body,
         keypoints_2d=kp * scale,
@@ -209,6 +220,7 @@ def make_problem(
         candidates_3d_init=cand_3d,
         focal=None if focal_px is None else float(focal_px) * scale,
         principal=None if focal_px is None else torch.tensor([image_size[0], image_size[1]], dtype=torch.float64) * (0.5 * scale),
+        init_weights=trust,
     )
 
 
@@ -276,7 +288,8 @@ def build_terms(problem: Problem, params: BodyParams, keypoints_3d: torch.Tensor
             per = rho["3d"].value(X[:, None] - problem.candidates_3d_init).sum((-1, -2)).detach()  # (T, Q)
             init_3d = problem.candidates_3d_init[torch.arange(T), per.argmin(1)]
         one = X.new_ones(())
-        points = Block("points", (X - init_3d).reshape(T, -1), one, rho["3d"])
+        trust = one if problem.init_weights is None else problem.init_weights.repeat_interleave(3, dim=1)  # (T, 3K)
+        points = Block("points", (X - init_3d).reshape(T, -1), trust, rho["3d"])
         shape = Block("shape", (params.shape - problem.init.shape)[None], one * w.lambda_beta, rho["shape"])
         out.append(Term("E_I", (points, shape), w.lambda_I, T, w.tau_I))  # eq. 8, truncated at tau_I as a whole
         if problem.prior is not None:
