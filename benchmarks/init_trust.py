@@ -3,7 +3,8 @@
 The shipped lifter averages its prediction for the image with its prediction for the mirrored image. How far
 the two disagree, per COCO-17 keypoint (``Lifter.flip_disagreement``), is a free estimate of its error; this
 benchmark weights each initial keypoint's row of E_I by ``keypoint_trust(d, scale) = 1 / (1 + (d / scale)^2)``
-(``make_problem(init_weights=)``) and compares bundle adjustment with and without it, ``h36m`` weights otherwise:
+(the energy setting ``init_trust_m``; ``make_problem(init_weights=)``) and compares bundle adjustment with and
+without it, ``h36m`` weights otherwise:
 
     OMP_NUM_THREADS=1 python benchmarks/init_trust.py --set tuning  --observation detector|gt [--scales 0.03,0.05]
     OMP_NUM_THREADS=1 python benchmarks/init_trust.py --set heldout --observation detector|gt
@@ -22,6 +23,7 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -35,7 +37,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bundlebody.body.anny import AnnyBody  # noqa: E402
 from bundlebody.config import preset  # noqa: E402
 from bundlebody.experiments.mocap_benchmark import average_rows, make_benchmark_clip, run_rows  # noqa: E402
-from bundlebody.init.lifter import keypoint_trust, lifter_initialisation, load_lifter  # noqa: E402
+from bundlebody.init.lifter import LifterInitialiser, lifter_initialisation, load_lifter  # noqa: E402
 from bundlebody.io.atomic import atomic_write_json  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
 
@@ -44,11 +46,6 @@ def disagreement(body, keypoints: torch.Tensor, shape: torch.Tensor) -> torch.Te
     """``(T, 17)`` m: the shipped lifter's flip disagreement, its keypoints posed at the clip's ``shape``."""
     rig = body.keypoint_rig(shape.to(torch.float64), "coco17", shape_derivatives=False).to(torch.float64)
     return load_lifter().flip_disagreement(keypoints, rig)
-
-
-def trust_of(scale: float):
-    """The ``init_weights`` hook of ``run_rows`` for one trust scale (m)."""
-    return lambda body, keypoints, init: keypoint_trust(disagreement(body, keypoints, init.shape), scale)
 
 
 def mocap_clips(body, which: str, observation: str, stride: int):
@@ -93,11 +90,10 @@ def run_mocap(args) -> dict:
     if args.set == "tuning":
         out["spearman_disagreement_vs_lifter_pa"] = ranking(body, clips)
         print(f"flip disagreement vs the lifter's per-frame PA-MPJPE: Spearman {out['spearman_disagreement_vs_lifter_pa']:.2f}", flush=True)
-    weights = preset("h36m")
     for scale in [None, *args.scales]:
         t0 = time.perf_counter()
-        hook = None if scale is None else trust_of(scale)
-        per = [run_rows(body, c, lifter_initialisation, prior, ("init", "E_R+E_P+E_T"), weights, init_weights=hook)[0] for c in clips]
+        weights = replace(preset("h36m"), init_trust_m=scale)
+        per = [run_rows(body, c, LifterInitialiser(), prior, ("init", "E_R+E_P+E_T"), weights)[0] for c in clips]
         rows = average_rows(per)
         name = "no trust (h36m)" if scale is None else f"trust scale {scale:g} m"
         i, b = rows["init"], rows["E_R+E_P+E_T"]
@@ -109,33 +105,20 @@ def run_mocap(args) -> dict:
 
 
 def run_pose2sim(args) -> dict:
-    """The Pose2Sim check's cam01 fits with each trust scale: ``fit_video``'s call of ``fit_keypoints`` is given
-    the trust of each track's lifter estimate (an experiment's hook; the product does not weight E_I)."""
-    import bundlebody.fit_video as fit_video
+    """The Pose2Sim check's cam01 fits (``fit VIDEO``'s path) with ``[energy] init_trust_m`` set, refitted."""
     from bundlebody.experiments.pose2sim_check import CLIPS, run_check
 
-    plain = fit_video.fit_keypoints
     out: dict = {}
-    config = Path(args.work) / "trust.toml"  # only names the cached fits apart; the weights stay h36m's
     for scale in args.scales:
-        def weighted(body, keypoints, image_size, weights, solver, solver_config, init, *rest, **kw):
-            trust = keypoint_trust(disagreement(body, keypoints.to(torch.float64), init.shape), scale)
-            return plain(body, keypoints, image_size, weights, solver, solver_config, init, *rest, init_weights=trust, **kw)
-
-        fit_video.fit_keypoints = weighted
-        try:
-            named = config.with_name(f"trust{scale:g}.toml")
-            named.write_text("[energy]\nlambda_I = 10.0\n")
-            for clip in CLIPS:
-                result = run_check(clip, args.work, refit=True, config=named)
-                scores = result["clip_scores"]
-                change = scores["pa_change_mm"]
-                out[f"{clip} trust {scale:g}"] = scores
-                print(f"{clip} trust scale {scale:g} m: PA-MPJPE init {scores['init']['pa_mpjpe_mm']:.1f} -> BA {scores['ba']['pa_mpjpe_mm']:.1f} "
-                      f"({change['mean']:+.1f} [{change['low']:+.1f}, {change['high']:+.1f}]), MPJPE(pelvis) {scores['init']['mpjpe_pelvis_mm']:.1f} -> "
-                      f"{scores['ba']['mpjpe_pelvis_mm']:.1f}", flush=True)  # fmt: skip
-        finally:
-            fit_video.fit_keypoints = plain
+        config = Path(args.work) / f"trust{scale:g}.toml"  # its name also names the cached fits apart
+        config.write_text(f"[energy]\ninit_trust_m = {scale!r}\n")
+        for clip in CLIPS:
+            scores = run_check(clip, args.work, refit=True, config=config)["clip_scores"]
+            change = scores["pa_change_mm"]
+            out[f"{clip} trust {scale:g}"] = scores
+            print(f"{clip} trust scale {scale:g} m: PA-MPJPE init {scores['init']['pa_mpjpe_mm']:.1f} -> BA {scores['ba']['pa_mpjpe_mm']:.1f} "
+                  f"({change['mean']:+.1f} [{change['low']:+.1f}, {change['high']:+.1f}]), MPJPE(pelvis) {scores['init']['mpjpe_pelvis_mm']:.1f} -> "
+                  f"{scores['ba']['mpjpe_pelvis_mm']:.1f}", flush=True)  # fmt: skip
     return out
 
 

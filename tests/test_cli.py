@@ -204,6 +204,22 @@ def test_stage_times_line_adds_up_the_stages():
     assert "frames/s" not in stage_times({"track_s": 0.0}, 0)
 
 
+def test_fit_weighs_the_lifters_keypoints_by_its_trust_only_with_the_lifter(clip, tmp_path):
+    """``[energy] init_trust_m``: with the lifter's initialisation the fit runs and records the setting; with
+    ``--init rest`` it is refused naming the setting, and nothing is written."""
+    runner = CliRunner()
+    inp = _coco_results(clip, tmp_path / "kp.json", extra_person=False)
+    cfg = tmp_path / "trust.toml"
+    cfg.write_text("[energy]\ninit_trust_m = 0.03\n")
+    out = tmp_path / "fit"
+    result = runner.invoke(app, ["fit", str(inp), "--out", str(out), "--config", str(cfg), "--max-iters", "5", "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "summary.json").read_text())["settings"]["energy"]["init_trust_m"] == 0.03
+    refused = runner.invoke(app, ["fit", str(inp), "--out", str(tmp_path / "rest"), "--init", "rest", "--config", str(cfg), "--quiet"])
+    assert refused.exit_code != 0 and "init_trust_m" in refused.output and "lifter" in refused.output
+    assert not (tmp_path / "rest").exists()
+
+
 def test_benchmark_mocap_config_sets_the_solver_too(shared_data, tmp_path):
     """``benchmark mocap --config`` applies the file's [solver] table as well as [energy] (it used to drop it)."""
     seq = shared_data / "mocap" / "npz" / "hdm05" / "HDM_dg_squat1Reps_027_120.npz"

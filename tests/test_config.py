@@ -42,6 +42,9 @@ def _error(path) -> str:
         ("[energy]\ntau_R = nan\n", ["tau_R"]),
         ("[energy]\nhuber_2d = 0\n", ["huber_2d", "positive"]),
         ("[energy]\nreference_image_size = 0.0\n", ["reference_image_size", "positive"]),
+        ("[energy]\ninit_trust_m = 0\n", ["init_trust_m", "positive"]),
+        ("[energy]\ninit_trust_m = -0.03\n", ["init_trust_m", "positive"]),
+        ("[energy]\ninit_trust_m = nan\n", ["init_trust_m", "nan"]),
         ('[energy]\nreprojection = "l2"\n', ["reprojection", "'huber' or 'hinge'"]),
         ("[energy]\nuse_prior = 1\n", ["use_prior", "true or false"]),
         ('[energy]\nlambda_R = "0.5"\n', ["lambda_R", "'0.5'"]),
@@ -89,9 +92,10 @@ def test_oversized_file(tmp_path):
 
 def test_valid_settings_still_apply(tmp_path):
     path = tmp_path / "ok.toml"
-    path.write_text('preset = "kinetics"\n[energy]\nlambda_R = 1\ntau_R = 40.0\n[solver]\nmax_iterations = 7\nthreads = 2\n')
+    path.write_text('preset = "kinetics"\n[energy]\nlambda_R = 1\ntau_R = 40.0\ninit_trust_m = 0.03\n[solver]\nmax_iterations = 7\nthreads = 2\n')
     weights, solver = _load(path)
-    assert weights == replace(PRESETS["kinetics"], lambda_R=1, tau_R=40.0)
+    assert weights == replace(PRESETS["kinetics"], lambda_R=1, tau_R=40.0, init_trust_m=0.03)
+    assert PRESETS["h36m"].init_trust_m is None and PRESETS["kinetics"].init_trust_m is None
     assert solver == replace(SolverConfig(), max_iterations=7, threads=2)
 
 

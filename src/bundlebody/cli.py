@@ -339,7 +339,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     from tqdm import tqdm
 
     from bundlebody.config import fit_settings
-    from bundlebody.fitting import fit_keypoints
+    from bundlebody.fitting import fit_keypoints, initial_trust
     from bundlebody.io.fits import write_fit
     from bundlebody.io.keypoints import read_keypoints
 
@@ -355,7 +355,9 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
     prior = _prior(prior_path, body, quiet)
-    start = _initialisation(init, body, keypoints, lifter)
+    initialise = _initialiser(init, lifter)
+    start = initialise(body, keypoints)
+    trust = initial_trust(initialise, body, keypoints, start, weights)
     bar = None if quiet else tqdm(total=solver_config.max_iterations, desc=f"{solver} iterations", unit="it", leave=False)
 
     def progress(record) -> None:
@@ -364,7 +366,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
             bar.set_postfix(energy=f"{record.energy:.4g}")
 
     result = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, start, prior, preset_name, progress,
-                           focal_px=focal_px)  # fmt: skip
+                           focal_px=focal_px, init_weights=trust)  # fmt: skip
     if bar is not None:
         bar.close()
     npz, summary = write_fit(out, result, body, fps=sequence.fps, extra_summary={"input": str(input)})
@@ -454,26 +456,25 @@ def _lifter_init(lifter: Path | None):
     """The initialiser for ``--lifter PATH`` (None: the default, the shipped lifter)."""
     if lifter is None:
         return None
-    import functools
+    from bundlebody.init.lifter import LifterInitialiser
 
-    from bundlebody.init.lifter import lifter_initialisation
-
-    return functools.partial(lifter_initialisation, path=lifter)
+    return LifterInitialiser(lifter)
 
 
-def _initialisation(init: str, body, keypoints, lifter: Path | None = None):
+def _initialiser(init: str, lifter: Path | None = None):
+    """``--init``'s initialiser, ``(body, keypoints) -> BodyParams``."""
     from bundlebody.fitting import rest_initialisation
 
     if init == "rest":
-        return rest_initialisation(body, keypoints)
+        return rest_initialisation
     if init.startswith("file:"):
         from bundlebody.fitting import read_initialisation
 
-        return read_initialisation(Path(init[5:]), keypoints.shape[0], len(body.optimised_bones), body.shape_dim)
+        return lambda body, keypoints: read_initialisation(Path(init[5:]), keypoints.shape[0], len(body.optimised_bones), body.shape_dim)
     if init == "lifter":
-        from bundlebody.init.lifter import lifter_initialisation
+        from bundlebody.init.lifter import LifterInitialiser
 
-        return lifter_initialisation(body, keypoints, path=lifter)
+        return LifterInitialiser(lifter)
     raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
 
 
@@ -798,9 +799,9 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     body = load_body(quiet)
     prior = _default_prior(body, quiet)
     if init == "lifter":
-        from bundlebody.init.lifter import lifter_initialisation as initialise
+        from bundlebody.init.lifter import LifterInitialiser
 
-        initialise = _lifter_init(lifter) or initialise
+        initialise = LifterInitialiser(lifter)
     elif init == "rest":
         from bundlebody.fitting import rest_initialisation as initialise
     else:

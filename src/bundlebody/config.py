@@ -16,7 +16,7 @@ from bundlebody.errors import BundleBodyError
 TERM_LETTERS = {"R": "reprojection", "P": "prior", "T": "temporal"}
 MAX_SETTINGS_BYTES = 1_000_000
 """Largest settings (TOML) file read; real ones are a few hundred bytes."""
-_POSITIVE_WEIGHTS = {"huber_2d", "huber_3d", "huber_camera", "huber_shape", "hinge_huber_px", "reference_image_size"}
+_POSITIVE_WEIGHTS = {"huber_2d", "huber_3d", "huber_camera", "huber_shape", "hinge_huber_px", "reference_image_size", "init_trust_m"}
 
 
 def cache_root() -> Path:
@@ -79,6 +79,11 @@ class EnergyWeights:
         penalise_camera_scale: False in the robust variant (paper §4: "we do not penalise camera scaling").
         use_reprojection, use_prior, use_temporal: switch terms off for ablations (E_R, E_P, E_T).
         reference_image_size: longest image side, px, that the weights above were tuned for.
+        init_trust_m: E_I weighs each keypoint of the lifter's estimate by the lifter's own doubt: ``1 / (1 + (d /
+            init_trust_m)^2)``, ``d`` m how far its poses for the image and the mirrored image disagree there
+            (:func:`bundlebody.init.lifter.keypoint_trust`); None (the default): every keypoint weighs 1. 0.03 helps
+            on mocap with detector noise and not on the Pose2Sim clips (docs/RESULTS.md, "Trusting the lifter per
+            keypoint"); it needs the lifter's initialisation.
     """
 
     lambda_R: float = 1e-3
@@ -103,6 +108,7 @@ class EnergyWeights:
     use_prior: bool = True
     use_temporal: bool = True
     reference_image_size: float = 450.0
+    init_trust_m: float | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -113,7 +119,7 @@ class EnergyWeights:
             elif f.name.startswith("use_") or f.name == "penalise_camera_scale":
                 if not isinstance(value, bool):
                     raise BundleBodyError(f"must be true or false, got {_shown(value)}", where=f.name)
-            elif value is None and f.name in ("tau_R", "tau_I", "camera_translation_cap"):
+            elif value is None and f.name in ("tau_R", "tau_I", "camera_translation_cap", "init_trust_m"):
                 continue  # None: that robust part is off
             elif f.name in _POSITIVE_WEIGHTS:
                 if not _finite(value) or value <= 0:

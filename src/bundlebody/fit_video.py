@@ -32,7 +32,7 @@ from bundlebody.camera import resolve_focal
 from bundlebody.config import EnergyWeights, SolverConfig
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.errors import BundleBodyError
-from bundlebody.fitting import Fit, fit_keypoints
+from bundlebody.fitting import Fit, fit_keypoints, initial_trust
 from bundlebody.io.atomic import atomic_write_json
 from bundlebody.io.keypoints import KeypointSequence
 from bundlebody.video.track import Track
@@ -124,7 +124,9 @@ def fit_people(
     timings["track_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if initialise is None and tracks:
-        from bundlebody.init.lifter import lifter_initialisation as initialise
+        from bundlebody.init.lifter import LifterInitialiser
+
+        initialise = LifterInitialiser()
 
     def fit_track(number: int) -> TrackFit:
         track = tracks[number]
@@ -135,6 +137,7 @@ def fit_people(
             init = initialise(body, keypoints)
         except BundleBodyError as error:  # name the person and the input, not just "keypoints"
             raise BundleBodyError(f"track {number} (frames {track.first}-{track.last}): {error}", where=sequence.source or None) from None
+        trust = initial_trust(initialise, body, keypoints, init, weights)
         candidates = others = other_frames = None
         if sequence.max_people > 1 and weights.robust:
             offered = candidate_detections(sequence, tracks, number)[span]
@@ -144,7 +147,7 @@ def fit_people(
             if weights.tau_I is not None:  # and of E_I over the other people's initialisations (eq. 11)
                 others, other_frames = _other_initialisations(body, initialise, offered, track.indices[span])
         fit = fit_keypoints(body, keypoints, image_size, weights, solver, solver_config, init, prior, preset, candidates=candidates,
-                            focal_px=focal_px, candidate_inits=others, candidate_init_frames=other_frames)  # fmt: skip
+                            focal_px=focal_px, candidate_inits=others, candidate_init_frames=other_frames, init_weights=trust)  # fmt: skip
         _check_camera(fit, number, track.first)
         inliers = inlier_frames(fit) & observed
         row = {

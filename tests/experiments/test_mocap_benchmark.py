@@ -69,26 +69,40 @@ def test_rows_and_json_contract(anny32, sequence, tmp_path):
     assert set(report["sequences"][0]["rows"]["init"]) >= {"mpjpe_mm", "pa_mpjpe_mm", "accel_mm", "ordinal_depth_acc", "ms_per_frame", "frames"}
 
 
-def test_rows_weight_the_initialisation_per_keypoint(anny32, sequence):
-    """``init_weights``: the hook sees the clip's initialisation; full trust is the plain fit, no trust on every
-    keypoint a different one (E_I's keypoint rows gone), and the init row never changes."""
+def test_rows_weight_the_initialisation_by_the_lifters_trust(anny32, sequence, monkeypatch):
+    """``init_trust_m``: the rows ask the lifter's initialiser for its trust in its own estimate; full trust is the
+    plain fit, no trust on every keypoint another one (E_I's keypoint rows gone), the init row never changes, and
+    an initialiser that cannot say how sure it is is refused naming the setting."""
+    from dataclasses import replace
+
+    from bundlebody.config import PRESETS
+    from bundlebody.errors import BundleBodyError
+    from bundlebody.init.lifter import LifterInitialiser
+
     clip = make_benchmark_clip(anny32, sequence, "detector", fps=10, seed=0, max_frames=10)
     rows = ("init", "E_R+E_P+E_T")
-    seen = []
+    asked = []
 
     def trust(value):
-        def hook(body, keypoints, init):
-            seen.append((keypoints.shape, init.pose.shape))
+        def answer(self, body, keypoints, init, scale_m):
+            asked.append((tuple(keypoints.shape), tuple(init.pose.shape), scale_m))
             return torch.full(keypoints.shape[:2], value, dtype=torch.float64)
-        return hook
+        return answer
 
-    plain, _ = run_rows(anny32, clip, rest_initialisation, None, rows)
-    full, _ = run_rows(anny32, clip, rest_initialisation, None, rows, init_weights=trust(1.0))
-    none, _ = run_rows(anny32, clip, rest_initialisation, None, rows, init_weights=trust(0.0))
-    assert seen == [((10, 17, 3), (10, len(anny32.optimised_bones), 3))] * 2
+    weights = replace(PRESETS["h36m"], init_trust_m=0.03)
+    lifter = LifterInitialiser()
+    plain, _ = run_rows(anny32, clip, lifter, None, rows)
+    monkeypatch.setattr(LifterInitialiser, "trust", trust(1.0))
+    full, _ = run_rows(anny32, clip, lifter, None, rows, weights)
+    monkeypatch.setattr(LifterInitialiser, "trust", trust(0.0))
+    none, _ = run_rows(anny32, clip, lifter, None, rows, weights)
+    assert asked == [((10, 17, 3), (10, len(anny32.optimised_bones), 3), 0.03)] * 2
     assert full["E_R+E_P+E_T"]["pa_mpjpe_mm"] == pytest.approx(plain["E_R+E_P+E_T"]["pa_mpjpe_mm"], rel=1e-9)
     assert abs(none["E_R+E_P+E_T"]["mpjpe_mm"] - plain["E_R+E_P+E_T"]["mpjpe_mm"]) > 0.1
     assert none["init"]["mpjpe_mm"] == plain["init"]["mpjpe_mm"]
+    with pytest.raises(BundleBodyError, match="lifter's initialisation") as error:
+        run_rows(anny32, clip, rest_initialisation, None, rows, weights)
+    assert error.value.where == "init_trust_m"
 
 
 def test_bad_benchmark_input(sequence, tmp_path):

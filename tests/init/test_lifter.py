@@ -171,3 +171,19 @@ def test_flip_disagreement_is_mirror_symmetric_and_fills_like_predict(anny64, cl
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(BundleBodyError, match="trust scale"):
             keypoint_trust(trust, bad)
+
+
+def test_lifter_initialiser_predicts_and_says_how_sure_it_is(anny64, clip):
+    from bundlebody.init.lifter import LifterInitialiser, keypoint_trust
+
+    kp = _keypoints(clip).to(torch.float64)
+    initialise = LifterInitialiser()
+    init = initialise(anny64, kp)
+    expected = load_lifter().predict(kp)
+    assert torch.equal(init.pose, expected.pose) and torch.equal(init.shape, expected.shape)
+    rig = anny64.keypoint_rig(init.shape, "coco17", shape_derivatives=False).to(torch.float64)
+    trust = initialise.trust(anny64, kp, init, 0.03)
+    assert torch.equal(trust, keypoint_trust(load_lifter().flip_disagreement(kp, rig), 0.03))
+    assert trust.shape == (kp.shape[0], 17) and bool(((trust > 0) & (trust <= 1)).all()) and float(trust.min()) < 0.99
+    with pytest.raises(BundleBodyError, match="lifter weights not found"):
+        LifterInitialiser(default_lifter_path().with_name("missing.pt"))(anny64, kp)

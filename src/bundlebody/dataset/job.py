@@ -189,9 +189,9 @@ def _run_clip(clip: Clip, settings: BuildSettings, began: float) -> ClipResult:
         raise BundleBodyError(str(error), where="--focal") from None
     initialise = None
     if settings.lifter:
-        from bundlebody.init.lifter import lifter_initialisation
+        from bundlebody.init.lifter import LifterInitialiser
 
-        initialise = functools.partial(lifter_initialisation, path=settings.lifter)
+        initialise = LifterInitialiser(settings.lifter)
     timings: dict[str, float] = {}
     people = fit_people(sequence, image_size, body, settings.weights, settings.solver, prior, settings.preset,
                         min_track_length=settings.min_track_length, initialise=initialise, focal_px=focal_px, timings=timings,

@@ -32,7 +32,7 @@ from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.eval import metrics
 from bundlebody.eval.observations import DetectorNoise, detector_observations, gt_observations
-from bundlebody.fitting import fit_keypoints
+from bundlebody.fitting import fit_keypoints, initial_trust
 from bundlebody.motion.conventions import convention_for, source_of
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import camera_targets, retarget
@@ -213,15 +213,14 @@ def run_rows(
     weights: EnergyWeights = PRESETS["h36m"],
     solver: SolverConfig = SolverConfig(),
     focal_px: float | None = None,
-    init_weights: Callable[[BodyModel, torch.Tensor, BodyParams], torch.Tensor] | None = None,
 ) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
     """Every row on one clip: ``({row: summary}, {row: per-frame MPJPE mm})``; ``focal_px``: fit with a
-    perspective camera of that focal length about the image centre (None: weak perspective);
-    ``init_weights(body, keypoints, init) -> (T, 17)``: E_I's weight of each initial keypoint (None: 1)."""
+    perspective camera of that focal length about the image centre (None: weak perspective). With
+    ``weights.init_trust_m`` set, ``initialise`` must be a :class:`bundlebody.init.lifter.LifterInitialiser`."""
     keypoints = torch.from_numpy(clip.observations)
     t0 = time.perf_counter()
     init = initialise(body, keypoints)
-    trust = None if init_weights is None else init_weights(body, keypoints, init)
+    trust = initial_trust(initialise, body, keypoints, init, weights)
     init_seconds = time.perf_counter() - t0
     out, curves = {}, {}
     for row in rows:

@@ -372,9 +372,7 @@ def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None,
                focal_px: float | None = None, config: Path | None = None, lifter: Path | None = None) -> dict:  # fmt: skip
     """``bundlebody fit VIDEO --detections FILE [--preset NAME] [--config TOML] [--lifter PATH]`` with the CLI's
     other defaults (R,P,T, cmu prior)."""
-    import functools
-
-    from bundlebody.init.lifter import lifter_initialisation, load_lifter
+    from bundlebody.init.lifter import LifterInitialiser, load_lifter
 
     if lifter is not None:
         load_lifter(lifter)  # a bad file is refused here, naming it, before any track is fitted (then cached)
@@ -390,7 +388,7 @@ def _fit_cam01(video: Path, detections: Path, out: Path, max_frames: int | None,
     if status:
         status(f"fitting {video} (cam01, {preset_name}) into {out}")
     return fit_video(video, out, AnnyBody(), weights, solver, load_pose_prior("cmu"), preset_name, detections,
-                     max_frames=max_frames, focal=focal_px, initialise=functools.partial(lifter_initialisation, path=lifter))  # fmt: skip
+                     max_frames=max_frames, focal=focal_px, initialise=LifterInitialiser(lifter))  # fmt: skip
 
 
 def clip_reference(clip: str, work: Path, data_root: Path | None = None, max_frames: int | None = None,

@@ -407,6 +407,23 @@ def _load_cached(path: str, stamp: tuple[int, int], flip_average: bool) -> Lifte
     return Lifter(net, bones, shape_names, str(payload.get("provenance", "")), flip_average=flip_average)
 
 
+@dataclass(frozen=True)
+class LifterInitialiser:
+    """The lifter as a clip's initialiser: ``initialise(body, keypoints (T, 17, 3)) -> BodyParams``
+    (:func:`lifter_initialisation`), and ``initialise.trust(body, keypoints, init, scale_m) -> (T, 17)``: E_I's
+    weight of each keypoint of ``init`` from the lifter's flip disagreement (:func:`keypoint_trust`, posed at
+    ``init``'s shape), read by :func:`bundlebody.fitting.initial_trust`. ``path``: the weights (None: shipped)."""
+
+    path: str | Path | None = None
+
+    def __call__(self, body, keypoints: torch.Tensor) -> BodyParams:
+        return lifter_initialisation(body, keypoints, self.path)
+
+    def trust(self, body, keypoints: torch.Tensor, init: BodyParams, scale_m: float) -> torch.Tensor:
+        rig = body.keypoint_rig(init.shape.to(torch.float64), "coco17", shape_derivatives=False).to(torch.float64)
+        return keypoint_trust(load_lifter(self.path).flip_disagreement(keypoints, rig), scale_m)
+
+
 def lifter_initialisation(body, keypoints: torch.Tensor, path: str | Path | None = None) -> BodyParams:
     """The lifter's initialisation of one clip (a drop-in for ``fitting.rest_initialisation``)."""
     lifter = load_lifter(path)
