@@ -21,7 +21,8 @@ engine's own pseudo-labels?
    fine-tuning with the pseudo-label terms weighted 0, so what the pseudo-labels add is ``p100`` against
    ``replay``, not against the base), ``half`` / ``quarter`` (``p100`` with the pseudo-label weights at
    0.5 / 0.25), ``halfreplay`` (0.5 with 512 mocap samples per step instead of 256: ``init train``'s defaults),
-   ``noselhalfreplay`` (the same on every observed frame, no selection), ``round2half`` /
+   ``noselhalfreplay`` (the same on every observed frame, no selection), ``quarterreplay`` (0.25 with 512),
+   ``round2half`` /
    ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
    ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
    ``round2quarterreplay`` (at 0.25 with 512), ``round2qrteacher`` (the same with the bone rotations held
@@ -77,6 +78,7 @@ TRAIN_ROWS = {
     "halfreplay": None,  # half with twice the mocap samples per step (init train --pseudo-labels' defaults)
     "noselhalfreplay": None,  # halfreplay without selection: every observed frame (init train --no-selection's labels)
     "quarter": None,  # the same at 0.25
+    "quarterreplay": None,  # p100's labels at weight 0.25, twice the mocap samples per step (round2quarterreplay's settings)
     "round2half": None,  # round2's labels at weight 0.5
     "round3half": None,  # round3's labels at weight 0.5
     "round2quarter": None,  # round2's labels at weight 0.25
@@ -114,6 +116,7 @@ CUSTOM_ROWS = {
     "halfreplay": CustomRow(0.5, 512),
     "noselhalfreplay": CustomRow(0.5, 512, selection=False),
     "quarter": CustomRow(0.25),
+    "quarterreplay": CustomRow(0.25, 512),
     "round2half": CustomRow(0.5),
     "round3half": CustomRow(0.5),
     "round2quarter": CustomRow(0.25),
@@ -206,12 +209,29 @@ def run(cmd: list[str], logfile: Path) -> None:
         raise SystemExit(f"failed ({code}): {' '.join(cmd)}; see {logfile}")
 
 
+def pool_config(work: Path, given: Path | None) -> None:
+    """``--pool-config``: the settings TOML every pool build is fitted with (``dataset build --config``), copied into
+    ``work`` when given first; a rerun keeps it, and another file's settings on the same work folder are refused."""
+    kept = work / "pool_config.toml"
+    if given is None:
+        return
+    text = given.read_text()
+    if not kept.exists():
+        if (work / "pool" / "dataset.json").exists():
+            raise SystemExit(f"{work} holds a pool built without --pool-config; use another --work")
+        kept.write_text(text)
+    elif kept.read_text() != text:
+        raise SystemExit(f"{work} holds a pool built with other settings ({kept}); --pool-config {given} needs another --work")
+
+
 def build(work: Path, out: Path, workers: int, lifter: Path | None = None) -> None:
     if (out / "dataset.json").exists():
         return
     fps = stamped(work, "fps")
     cmd = [str(BIN / "bundlebody"), "dataset", "build", str(work / "obs"), "--out", str(out), "--workers", str(workers), "--keep-rejected",
            "--min-track-frames", str(round(MIN_TRACK_SECONDS * fps))]
+    if (work / "pool_config.toml").exists():
+        cmd += ["--config", str(work / "pool_config.toml")]
     if lifter is not None:
         cmd += ["--lifter", str(lifter)]
     run(cmd, work / f"{out.name}.log")
@@ -474,6 +494,8 @@ def main() -> None:
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--stop-after", choices=["pool", "build", "train", "eval"], default=None)
     p.add_argument("--pool-fps", type=float, default=FPS, help="the pool's frame rate (the held-out sets stay at 10 fps)")
+    p.add_argument("--pool-config", type=Path, default=None,
+                   help="a settings TOML for the pool's fits (dataset build --config), e.g. [energy] init_trust_m = 0.03")
     p.add_argument("--pool-wrong-person", type=float, default=0.0,
                    help="share of the pool's takes whose track shows another person for a while (a quarter of it, or from the middle on)")
     sub = p.add_subparsers(dest="internal")
@@ -493,6 +515,7 @@ def main() -> None:
         raise SystemExit(f"--pool-wrong-person must be in [0, 1], got {a.pool_wrong_person:g}")
     fps = pool_setting(a.work, "fps", a.pool_fps, FPS)
     wrong_person = pool_setting(a.work, "wrong_person", a.pool_wrong_person, 0.0)
+    pool_config(a.work, a.pool_config)
     stage_pool(a.work, a.mocap, a.jobs, fps, wrong_person)
     if a.stop_after == "pool":
         return
@@ -525,6 +548,7 @@ def main() -> None:
         quality_file.write_text(json.dumps(quality, indent=1))
     quality = json.loads(quality_file.read_text())
     summary = {"pool_actors": POOL_ACTORS, "held_out_actor": HELD_OUT_ACTOR, "fps": FPS, "max_frames": MAX_FRAMES, "pool_fps": fps, "pool_wrong_person": wrong_person,
+               "pool_config": (a.work / "pool_config.toml").read_text() if (a.work / "pool_config.toml").exists() else None,
                "datasets": [str(d) for d in datasets], "pool": json.loads((a.work / "pool" / "dataset.json").read_text()).get("counts"),
                "train_seconds": seconds, "label_quality": quality, "eval": results, **out,
                "seconds": time.perf_counter() - t0}  # fmt: skip
