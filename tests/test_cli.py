@@ -153,10 +153,15 @@ def test_fit_init_from_file_round_trips(clip, tmp_path):
         (["fit", "{kp}", "--out", "o", "--terms", "RX"], "--terms"),
         (["fit", "{kp}", "--out", "o", "--init", "file:NOPE.npz"], "NOPE.npz"),
         (["fit", "{kp}", "--out", "o", "--init", "nonsense"], "--init"),
+        (["fit", "{people}", "--out", "o", "--init", "nonsense"], "unknown initialisation 'nonsense'"),
+        (["benchmark", "mocap", "{kp}", "--init", "file:x.npz"], "lifter | rest"),
+        (["benchmark", "mocap", "{kp}", "--init", "nonsense"], "unknown initialisation 'nonsense'"),
     ],
 )
 def test_bad_input_gives_a_one_line_error(clip, tmp_path, args, message):
     kp = _coco_results(clip, tmp_path / "kp.json", extra_person=False)
+    people = _coco_results(clip, tmp_path / "people.json", extra_person=True)
+    args = [a.replace("{people}", str(people)) for a in args]
     args = [a.replace("{kp}", str(kp)) for a in args]
     result = runner.invoke(app, args)
     assert result.exit_code != 0

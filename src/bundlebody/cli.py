@@ -315,7 +315,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar.update(done - bar.n)
 
     summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
-                        status=status, max_frames=max_frames, focal=focal, initialise=_lifter_init(lifter), overlay=overlay, detect_every=detect_every,
+                        status=status, max_frames=max_frames, focal=focal, initialise=_initialiser("lifter", lifter), overlay=overlay, detect_every=detect_every,
                         overlay_style=overlay_style)  # fmt: skip
     for bar in bars.values():
         bar.close()
@@ -383,18 +383,15 @@ def _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_
     from tqdm import tqdm
 
     from bundlebody.fit_video import fit_keypoint_people
-    from bundlebody.fitting import rest_initialisation
 
     if init.startswith("file:"):
         raise BundleBodyError(f"{input} has up to {sequence.max_people} people per frame; --init file: sets one person's "
                               "initialisation (use --init lifter or rest)", where="--init")  # fmt: skip
-    if init not in ("lifter", "rest"):
-        raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
+    initialise = _initialiser(init, lifter)
     image_size = _image_size(sequence, input, quiet)
     focal_px = _focal_px(focal, image_size)
     body = load_body(quiet)
     prior = _prior(prior_path, body, quiet)
-    initialise = rest_initialisation if init == "rest" else _lifter_init(lifter)
     bar = None if quiet else tqdm(desc="fit", unit="track", leave=True)
 
     def status(stage: str, done: int, total: int) -> None:
@@ -452,17 +449,9 @@ def _check_lifter(lifter: Path | None, init: str = "lifter") -> None:
     load_lifter(lifter)
 
 
-def _lifter_init(lifter: Path | None):
-    """The initialiser for ``--lifter PATH`` (None: the default, the shipped lifter)."""
-    if lifter is None:
-        return None
-    from bundlebody.init.lifter import LifterInitialiser
-
-    return LifterInitialiser(lifter)
-
-
 def _initialiser(init: str, lifter: Path | None = None):
-    """``--init``'s initialiser, ``(body, keypoints) -> BodyParams``."""
+    """``--init``'s initialiser, ``(body, keypoints) -> BodyParams``: ``rest``, ``file:PATH`` or ``lifter`` (``--lifter``
+    PATH's, None: the shipped one), the one dispatch every command uses."""
     from bundlebody.fitting import rest_initialisation
 
     if init == "rest":
@@ -796,16 +785,11 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     weights, solver_config = fit_settings(preset_name, None, config)
     focal_px = _focal_px(focal, IMAGE_SIZE)
     _check_lifter(lifter, init)
+    if init.startswith("file:"):
+        raise BundleBodyError("the benchmark initialises each sequence itself: lifter | rest", where="--init")
+    initialise = _initialiser(init, lifter)
     body = load_body(quiet)
     prior = _default_prior(body, quiet)
-    if init == "lifter":
-        from bundlebody.init.lifter import LifterInitialiser
-
-        initialise = LifterInitialiser(lifter)
-    elif init == "rest":
-        from bundlebody.fitting import rest_initialisation as initialise
-    else:
-        raise BundleBodyError(f"unknown initialiser {init!r} (lifter | rest)", where="--init")
     sequences = run_benchmark(body, tqdm(files, desc="sequences", disable=quiet), initialise, prior, observation, fps, seed, chosen,
                               weights, solver_config, max_frames, focal_px, write_observations)  # fmt: skip
     averaged = average_rows([s["rows"] for s in sequences])
