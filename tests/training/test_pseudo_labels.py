@@ -206,6 +206,49 @@ def test_the_teacher_term_holds_the_rotations_where_the_starting_lifter_put_them
     assert drift(1.0) < drift(0.0)
 
 
+def test_the_prior_term_is_the_pose_priors_nll_above_its_floor_and_fine_tuning_lowers_it(anny64, dataset):
+    """``PseudoConfig.w_prior``: with a one-component prior of identity covariance about mu the term is
+    ``mean |rotvec(non-root rotations) - mu|^2 / 2`` exactly; fine-tuning with it ends at a lower term than without;
+    asking for it without a prior (or one of the wrong size) is refused naming it."""
+    import copy
+    from dataclasses import replace
+
+    from bundlebody.body.rotations import rotmat_to_rotvec
+    from bundlebody.energy.gmm import GaussianMixture
+    from bundlebody.training import lifter as train
+
+    labels = read_pseudo_labels(dataset)
+    pseudo, data = _synthetic_training_data(anny64, labels)
+    everything = torch.arange(len(pseudo.features))
+    torch.manual_seed(0)
+    start = LifterNet(64, 1).eval()
+    D = 3 * (start.bones - 1)
+    mu = 0.3 * torch.randn(1, D, dtype=torch.float64)
+    prior = GaussianMixture(torch.zeros(1, dtype=torch.float64), mu, torch.eye(D, dtype=torch.float64)[None])
+    pcfg = train.PseudoConfig(batch=32, mirror=0.0, w_prior=1.0)
+    terms = train.pseudo_losses(start, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), prior=prior)
+    with torch.no_grad():
+        x = rotmat_to_rotvec(start(pseudo.features).rotations[:, 1:].to(torch.float64)).flatten(1)
+    w = pseudo.usable.to(torch.float64)
+    expected = float((0.5 * (x - mu).pow(2).sum(1) * w).sum() / w.sum())
+    assert float(terms["prior"].detach()) == pytest.approx(expected, rel=1e-5)
+    baseline = train.pseudo_losses(start, pseudo, everything, data.anchors, replace(pcfg, w_prior=0.0), torch.Generator().manual_seed(0))
+    assert float(terms["total"].detach()) == pytest.approx(float(baseline["total"]) + expected, rel=1e-5)
+
+    cfg = replace(train.TrainConfig(), steps=30, batch=32, lr=2e-3, warmup=2, lr_final=2e-4)
+
+    def prior_term(weight: float) -> float:
+        net = train.finetune_network(data, pseudo, copy.deepcopy(start).train(), cfg, replace(pcfg, w_prior=weight), prior=prior)[0]
+        with torch.no_grad():
+            return float(train.pseudo_losses(net, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), prior=prior)["prior"])
+
+    assert prior_term(1.0) < prior_term(0.0)
+    small = GaussianMixture(torch.zeros(1, dtype=torch.float64), mu[:, :3], torch.eye(3, dtype=torch.float64)[None])
+    for wrong in (None, small):
+        with pytest.raises(BundleBodyError, match="w_prior"):
+            train.finetune_network(data, pseudo, copy.deepcopy(start).train(), cfg, pcfg, prior=wrong)
+
+
 @pytest.mark.parametrize("victim", ["frames", "clips.parquet"])
 def test_a_table_that_is_not_parquet_is_a_one_line_error(dataset, tmp_path, victim):
     broken = tmp_path / "broken"

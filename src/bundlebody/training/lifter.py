@@ -62,7 +62,8 @@ import torch
 from bundlebody.body.anny import ANNY_OPTIMISED_BONES
 from bundlebody.body.model import COCO17_FLIP, LIMB12_STD17
 from bundlebody.body.rig import forward_kinematics
-from bundlebody.body.rotations import rotvec_to_rotmat
+from bundlebody.body.rotations import rotmat_to_rotvec, rotvec_to_rotmat
+from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.errors import BundleBodyError
 from bundlebody.init.lifter import (
     Lifter,
@@ -855,6 +856,7 @@ class PseudoConfig:
     w_2d: float = 1.0
     mirror: float = 0.5  # probability that a pseudo sample is used mirrored
     w_teacher: float = 0.0  # keep the bone rotations near the starting lifter's on pseudo samples (0: off)
+    w_prior: float = 0.0  # the pose prior's NLL of the non-root bone rotations on pseudo samples (0: off)
 
 
 FINETUNE_CONFIG = dict(steps=800, batch=512, lr=2e-4, lr_final=1e-5, warmup=50)
@@ -901,11 +903,13 @@ def prepare_pseudo_data(body, labels, data: TrainData) -> tuple[PseudoData, Trai
 
 
 def pseudo_losses(net: LifterNet, pseudo: PseudoData, idx: torch.Tensor, anchors: Anchors, pcfg: PseudoConfig, g: torch.Generator,
-                  teacher: LifterNet | None = None) -> dict[str, torch.Tensor]:  # fmt: skip
+                  teacher: LifterNet | None = None, prior: GaussianMixture | None = None) -> dict[str, torch.Tensor]:  # fmt: skip
     """The pseudo-label terms of one batch ``idx``: ``pa`` (m), ``2d`` (box), ``full`` (m, root-centred L1), and with a
     ``teacher`` (the starting lifter, frozen) ``teacher``: the mean squared Frobenius distance of the non-root bone
     rotations to the teacher's. The PA keypoint loss leaves what no keypoint sees (a bone's twist) free to drift
-    from where the base put it, off the pose prior's manifold; this term holds it there."""
+    from where the base put it, off the pose prior's manifold; this term holds it there. With a ``prior`` (the
+    joint-angle GMM bundle adjustment's E_J uses), ``prior``: the mean of its negative log-likelihood above its floor
+    (nats, >= 0) of the predicted non-root rotations: it asks only that the pose be likely, not that it stay put."""
     from bundlebody.init.lifter import flip_features
     from bundlebody.training.pseudo_labels import pa_keypoint_loss
 
@@ -933,6 +937,10 @@ def pseudo_losses(net: LifterNet, pseudo: PseudoData, idx: torch.Tensor, anchors
             held = teacher(features).rotations[:, 1:]
         terms["teacher"] = mean((out.rotations[:, 1:] - held).pow(2).sum((-1, -2)).mean(1))
         terms["total"] = terms["total"] + pcfg.w_teacher * terms["teacher"]
+    if prior is not None:
+        x = rotmat_to_rotvec(out.rotations[:, 1:].to(torch.float64)).flatten(1)
+        terms["prior"] = mean((prior.negative_log_likelihood(x) - prior.nll_floor).to(torch.float32))
+        terms["total"] = terms["total"] + pcfg.w_prior * terms["prior"]
     return terms
 
 
@@ -954,11 +962,16 @@ def finetune_network(
     cfg: TrainConfig,
     pcfg: PseudoConfig,
     progress: Callable[[str], None] | None = None,
+    prior: GaussianMixture | None = None,
 ) -> tuple[LifterNet, dict]:
     """Fine-tune ``net``: every step ``cfg.batch`` synthesised mocap samples under ``losses`` plus
-    ``pcfg.batch`` pseudo-labelled frames under ``pseudo_losses`` (AdamW, warmup + cosine, fixed seeds)."""
+    ``pcfg.batch`` pseudo-labelled frames under ``pseudo_losses`` (AdamW, warmup + cosine, fixed seeds);
+    ``prior``: the pose prior of ``pcfg.w_prior`` (needed when that is on)."""
     if pcfg.loss not in ("pa", "full"):
         raise BundleBodyError(f"must be pa or full, got {pcfg.loss!r}", where="--pseudo-loss")
+    if pcfg.w_prior > 0 and (prior is None or prior.dim != 3 * (net.bones - 1)):
+        raise BundleBodyError(f"needs a pose prior over the lifter's {net.bones - 1} non-root bones", where="w_prior")
+    prior = prior if pcfg.w_prior > 0 else None
     torch.manual_seed(cfg.seed)
     g = torch.Generator().manual_seed(cfg.seed)
     net.train()
@@ -977,7 +990,7 @@ def finetune_network(
         with torch.no_grad():
             batch, _, _ = synthesise(data.rotations, data.own_anchor, data.anchors, idx, g, cfg)
         terms = losses(net, batch, data.anchors, cfg)
-        pterms = pseudo_losses(net, pseudo, torch.randint(m, (pcfg.batch,), generator=g), data.anchors, pcfg, g, teacher)
+        pterms = pseudo_losses(net, pseudo, torch.randint(m, (pcfg.batch,), generator=g), data.anchors, pcfg, g, teacher, prior)
         total = terms["total"] + pterms["total"]
         opt.zero_grad(set_to_none=True)
         total.backward()
@@ -1066,7 +1079,12 @@ def finetune_lifter(
     if progress is not None:
         progress(f"[{time.perf_counter() - t0:6.0f} s] {len(train_seqs)} mocap sequences ({len(data.rotations)} frames with mirrors), "
                  f"{len(pseudo.features)} pseudo-labelled frames of {len(labels.tracks)} tracks; fine-tuning {cfg.steps} steps")  # fmt: skip
-    net, info = finetune_network(data, pseudo, net, cfg, pcfg, progress)
+    prior = None
+    if pcfg.w_prior > 0:
+        from bundlebody.prior.files import load_pose_prior
+
+        prior = load_pose_prior(bones=tuple(body.optimised_bones[1:]))
+    net, info = finetune_network(data, pseudo, net, cfg, pcfg, progress, prior)
     evals: dict[str, EvalResult] = {}
     if evaluate_held_out:
         held = load_corpus(body, mocap_dir, TRAIN_SOURCES, held_out=True, raw=True, progress=progress)
