@@ -21,9 +21,11 @@ engine's own pseudo-labels?
    fine-tuning with the pseudo-label terms weighted 0, so what the pseudo-labels add is ``p100`` against
    ``replay``, not against the base), ``half`` / ``quarter`` (``p100`` with the pseudo-label weights at
    0.5 / 0.25), ``halfreplay`` (0.5 with 512 mocap samples per step instead of 256: ``init train``'s defaults),
-   ``noselhalfreplay`` (the same on every observed frame, no selection), ``quarterreplay`` (0.25 with 512),
-   ``round2half`` /
-   ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
+   ``noselhalfreplay`` (the same on every observed frame, no selection), ``quarterreplay`` (0.25 with 512;
+   ``noselquarterreplay`` without selection), ``halfreplayprior`` / ``halfreplayprior03`` (``halfreplay`` with the
+   pose prior's NLL of the rotations on the pseudo-labelled samples, ``PseudoConfig.w_prior`` 1e-3 / 3e-4;
+   ``quarterreplayprior03``: ``quarterreplay`` with 3e-4),
+   ``round2half`` / ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
    ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
    ``round2quarterreplay`` (at 0.25 with 512), ``round2qrteacher`` (the same with the bone rotations held
    near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05; ``round2qrteacher01``: 0.01).
@@ -79,6 +81,10 @@ TRAIN_ROWS = {
     "noselhalfreplay": None,  # halfreplay without selection: every observed frame (init train --no-selection's labels)
     "quarter": None,  # the same at 0.25
     "quarterreplay": None,  # p100's labels at weight 0.25, twice the mocap samples per step (round2quarterreplay's settings)
+    "noselquarterreplay": None,  # quarterreplay without selection: every observed frame
+    "halfreplayprior": None,  # halfreplay with the pose prior's NLL of the rotations on pseudo samples (PseudoConfig.w_prior 1e-3)
+    "halfreplayprior03": None,  # the same with w_prior 3e-4
+    "quarterreplayprior03": None,  # quarterreplay with w_prior 3e-4
     "round2half": None,  # round2's labels at weight 0.5
     "round3half": None,  # round3's labels at weight 0.5
     "round2quarter": None,  # round2's labels at weight 0.25
@@ -102,12 +108,15 @@ class CustomRow:
     """A row this script fine-tunes itself: on the p100 labels (``roundK...`` rows: round K's), both pseudo-label
     weights at ``weight``, ``mocap_batch`` synthesised mocap samples per step (more replay: less forgetting of the
     base's training motion), ``teacher`` as ``PseudoConfig.w_teacher`` (0.05: the base training's ``w_rot``),
-    ``selection`` False for every observed frame of every track instead of the selected inlier frames."""
+    ``selection`` False for every observed frame of every track instead of the selected inlier frames, ``prior`` as
+    ``PseudoConfig.w_prior`` (the default pose prior's NLL of the rotations, nats above its floor: ~55 for the base
+    lifter on the pool)."""
 
     weight: float
     mocap_batch: int = TABLE_MOCAP_BATCH
     teacher: float = 0.0
     selection: bool = True  # False: every observed frame of every track (the labels of --no-selection)
+    prior: float = 0.0  # PseudoConfig.w_prior: the pose prior's NLL of the rotations on the pseudo-labelled samples
 
 
 CUSTOM_ROWS = {
@@ -117,6 +126,10 @@ CUSTOM_ROWS = {
     "noselhalfreplay": CustomRow(0.5, 512, selection=False),
     "quarter": CustomRow(0.25),
     "quarterreplay": CustomRow(0.25, 512),
+    "noselquarterreplay": CustomRow(0.25, 512, selection=False),
+    "halfreplayprior": CustomRow(0.5, 512, prior=1e-3),
+    "halfreplayprior03": CustomRow(0.5, 512, prior=3e-4),
+    "quarterreplayprior03": CustomRow(0.25, 512, prior=3e-4),
     "round2half": CustomRow(0.5),
     "round3half": CustomRow(0.5),
     "round2quarter": CustomRow(0.25),
@@ -304,7 +317,7 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
         if row.startswith(("round2", "round3")):
             datasets = [work / f"pool_{row[:6]}", *datasets[1:]]
         labels = read_pseudo_labels(datasets, selection=custom.selection, seed=seed)
-        pcfg = PseudoConfig(w_pa=custom.weight, w_2d=custom.weight, w_teacher=custom.teacher)
+        pcfg = PseudoConfig(w_pa=custom.weight, w_2d=custom.weight, w_teacher=custom.teacher, w_prior=custom.prior)
     finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
 
 
