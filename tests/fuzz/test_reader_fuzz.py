@@ -109,9 +109,13 @@ def seeds(tmp_path_factory):
                           L.expand(G, D, D).clone(), bones=("b0", "b1"), provenance="fuzz seed")  # fmt: skip
     save_gaussian_mixture(mix, folder / "p.npz")
     return {"keypoints": npz_arrays(folder / "k.npz"), "prior": npz_arrays(folder / "p.npz"),
-            "conventions": npz_arrays(Path(str(resources.files("bundlebody").joinpath("data", CONVENTION_FILES[0])))),
-            "motion": npz_arrays(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mocap" / "npz" / "cmu_convseq2seq"
-                                  / "test_walking_10.npz")}  # fmt: skip
+            "conventions": npz_arrays(Path(str(resources.files("bundlebody").joinpath("data", CONVENTION_FILES[0]))))}
+
+
+@pytest.fixture(scope="module")
+def motion_seed(shared_data):
+    """A real mocap npz of ../shared/data (the motion reader's seed; skipped where the shared data is absent)."""
+    return npz_arrays(shared_data / "mocap" / "npz" / "cmu_convseq2seq" / "test_walking_10.npz")
 
 
 @pytest.fixture(scope="module")
@@ -184,6 +188,8 @@ def _arrays(name: str, request) -> dict:
     arrays = dict(request.getfixturevalue("seeds"))
     if name == "fits":
         arrays["fits"] = request.getfixturevalue("fits_seed")
+    if name == "motion":
+        arrays["motion"] = request.getfixturevalue("motion_seed")
     return arrays
 
 
