@@ -94,6 +94,8 @@ def test_doctor_names_the_lifter_in_use():
         (["--steps", "0"], "--steps"),
         (["--pseudo-teacher", "-1"], "--pseudo-teacher"),
         (["--pseudo-teacher", "inf"], "--pseudo-teacher"),
+        (["--pseudo-prior", "-1"], "--pseudo-prior"),
+        (["--pseudo-prior", "nan"], "--pseudo-prior"),
     ],
 )
 def test_init_train_refuses_bad_pseudo_label_options(tmp_path, extra, needle):

@@ -93,6 +93,7 @@ def init_train(
     pseudo_loss: str = typer.Option("pa", "--pseudo-loss", help="pa (Procrustes-aligned 3D only + 2D, the paper's Table 4) | full (also root-centred 3D)."),
     pseudo_weight: float = typer.Option(0.5, "--pseudo-weight", help="Weight of the pseudo-label terms against the mocap replay's (0.5: measured in docs/RESULTS.md, 'Weak supervision')."),
     pseudo_teacher: float = typer.Option(0.0, "--pseudo-teacher", help="Hold the bone rotations near the starting lifter's on the pseudo-labelled frames with this weight (0: off; measured in docs/RESULTS.md, 'Weak supervision')."),
+    pseudo_prior: float = typer.Option(0.0, "--pseudo-prior", help="Weigh the default pose prior's negative log-likelihood of the rotations on the pseudo-labelled frames by this (0: off; 3e-4 measured in docs/RESULTS.md, 'The pool fitted with the lifter's trust')."),
     no_selection: bool = typer.Option(False, "--no-selection", help="Every stored frame of every track, not just selected inlier frames (needs a dataset built with --keep-rejected)."),
     init_from: Optional[Path] = typer.Option(None, "--init-from", help="Lifter to start from (default with --pseudo-labels: the shipped one; fine-tuning)."),
 ) -> None:
@@ -101,7 +102,8 @@ def init_train(
     _threads(threads)
     changes = {k: v for k, v in (("steps", steps), ("batch", batch), ("seed", seed)) if v is not None}
     if pseudo_labels or init_from is not None:
-        pseudo = PseudoFlags(tuple(pseudo_labels or ()), pseudo_fraction, pseudo_loss, no_selection, init_from, pseudo_weight, pseudo_teacher)
+        pseudo = PseudoFlags(tuple(pseudo_labels or ()), pseudo_fraction, pseudo_loss, no_selection, init_from, pseudo_weight, pseudo_teacher,
+                            pseudo_prior)  # fmt: skip
         _init_finetune(mocap, out, changes, threads, pseudo)
         return
     from dataclasses import replace
@@ -121,7 +123,7 @@ def init_train(
 @dataclass(frozen=True)
 class PseudoFlags:
     """``init train``'s fine-tuning options, as given: the datasets (``--pseudo-labels``), ``--pseudo-fraction``,
-    ``--pseudo-loss``, ``--no-selection``, ``--init-from``, ``--pseudo-weight`` and ``--pseudo-teacher``."""
+    ``--pseudo-loss``, ``--no-selection``, ``--init-from``, ``--pseudo-weight``, ``--pseudo-teacher`` and ``--pseudo-prior``."""
 
     datasets: tuple[Path, ...]
     fraction: float = 1.0
@@ -130,6 +132,7 @@ class PseudoFlags:
     init_from: Path | None = None
     weight: float = 0.5
     teacher: float = 0.0
+    prior: float = 0.0
 
     def check(self) -> None:
         """A :class:`BundleBodyError` naming the option unless every one is usable."""
@@ -141,12 +144,15 @@ class PseudoFlags:
             raise BundleBodyError(f"must be a finite positive number, got {self.weight}", where="--pseudo-weight")
         if not (math.isfinite(self.teacher) and self.teacher >= 0):
             raise BundleBodyError(f"must be a finite number >= 0, got {self.teacher}", where="--pseudo-teacher")
+        if not (math.isfinite(self.prior) and self.prior >= 0):
+            raise BundleBodyError(f"must be a finite number >= 0, got {self.prior}", where="--pseudo-prior")
 
     def flags(self) -> str:
         """The options as a command line would give them (defaults left out but the weight), for the provenance."""
         text = "".join(f" --pseudo-labels {d}" for d in self.datasets) + (f" --pseudo-fraction {self.fraction:g}" if self.fraction != 1.0 else "")
         text += (f" --pseudo-loss {self.loss}" if self.loss != "pa" else "") + (" --no-selection" if self.no_selection else "")
         text += f" --pseudo-weight {self.weight:g}" + (f" --pseudo-teacher {self.teacher:g}" if self.teacher else "")
+        text += f" --pseudo-prior {self.prior:g}" if self.prior else ""
         return text + (f" --init-from {self.init_from}" if self.init_from else "")
 
 
@@ -165,7 +171,8 @@ def _init_finetune(mocap, out: Path, changes: dict, threads: int, pseudo: Pseudo
         cfg = replace(replace(TrainConfig(threads=threads), **FINETUNE_CONFIG), **changes)
         labels = read_pseudo_labels(list(pseudo.datasets), selection=not pseudo.no_selection, fraction=pseudo.fraction, seed=cfg.seed)
         command = f"bundlebody init train{pseudo.flags()}" + "".join(f" --{k} {v}" for k, v in changes.items()) + f" --out {out}"
-        config = PseudoConfig(loss=pseudo.loss, w_pa=pseudo.weight, w_2d=pseudo.weight, w_full=pseudo.weight, w_teacher=pseudo.teacher)
+        config = PseudoConfig(loss=pseudo.loss, w_pa=pseudo.weight, w_2d=pseudo.weight, w_full=pseudo.weight, w_teacher=pseudo.teacher,
+                              w_prior=pseudo.prior)  # fmt: skip
         summary = finetune_lifter(_mocap(mocap), out, labels, cfg, config, pseudo.init_from, progress=lambda m: typer.echo(m), command=command)
     except BundleBodyError as error:
         _fail(error)
