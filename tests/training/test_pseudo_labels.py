@@ -233,7 +233,7 @@ def test_the_prior_term_is_the_pose_priors_nll_above_its_floor_and_fine_tuning_l
     expected = float((0.5 * (x - mu).pow(2).sum(1) * w).sum() / w.sum())
     assert float(terms["prior"].detach()) == pytest.approx(expected, rel=1e-5)
     baseline = train.pseudo_losses(start, pseudo, everything, data.anchors, replace(pcfg, w_prior=0.0), torch.Generator().manual_seed(0))
-    assert float(terms["total"].detach()) == pytest.approx(float(baseline["total"]) + expected, rel=1e-5)
+    assert float(terms["total"].detach()) == pytest.approx(float(baseline["total"].detach()) + expected, rel=1e-5)
 
     cfg = replace(train.TrainConfig(), steps=30, batch=32, lr=2e-3, warmup=2, lr_final=2e-4)
 
