@@ -228,6 +228,13 @@ def pool_config(work: Path, given: Path | None) -> None:
     kept = work / "pool_config.toml"
     if given is None:
         return
+    from bundlebody.config import fit_settings
+    from bundlebody.errors import BundleBodyError
+
+    try:
+        fit_settings("h36m", None, given)  # the checks dataset build --config makes, before any pool work
+    except BundleBodyError as error:
+        raise SystemExit(f"--pool-config: {error}") from None
     text = given.read_text()
     if not kept.exists():
         if (work / "pool" / "dataset.json").exists():

@@ -243,6 +243,8 @@ def test_the_prior_term_is_the_pose_priors_nll_above_its_floor_and_fine_tuning_l
             return float(train.pseudo_losses(net, pseudo, everything, data.anchors, pcfg, torch.Generator().manual_seed(0), prior=prior)["prior"])
 
     assert prior_term(1.0) < prior_term(0.0)
+    with pytest.raises(BundleBodyError, match="fine-tuning loss is inf at step 1"):  # a weight too large to train with
+        train.finetune_network(data, pseudo, copy.deepcopy(start).train(), cfg, replace(pcfg, w_prior=1e308), prior=prior)
     small = GaussianMixture(torch.zeros(1, dtype=torch.float64), mu[:, :3], torch.eye(3, dtype=torch.float64)[None])
     for wrong in (None, small):
         with pytest.raises(BundleBodyError, match="w_prior"):

@@ -992,6 +992,9 @@ def finetune_network(
         terms = losses(net, batch, data.anchors, cfg)
         pterms = pseudo_losses(net, pseudo, torch.randint(m, (pcfg.batch,), generator=g), data.anchors, pcfg, g, teacher, prior)
         total = terms["total"] + pterms["total"]
+        if not math.isfinite(total.item()):  # an enormous weight: stop before the network's weights turn NaN
+            raise BundleBodyError(f"the fine-tuning loss is {total.item()} at step {step + 1} (pseudo-label weights {pcfg.w_pa:g}, "
+                                  f"teacher {pcfg.w_teacher:g}, prior {pcfg.w_prior:g}): lower them", where="fine-tuning")  # fmt: skip
         opt.zero_grad(set_to_none=True)
         total.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
