@@ -184,6 +184,33 @@ def test_e_i_inner_min_takes_the_nearest_initialisation_only_where_it_exists(ann
     torch.testing.assert_close(e.init_3d[far], problem.keypoints_3d_init[far])
 
 
+def test_the_lifters_trust_weighs_only_the_tracks_own_estimate_in_the_inner_min(anny32):
+    """``init_weights`` are the track's own estimate's: in a frame where the inner min of E_I picks another person's
+    estimate those rows weigh 1. With the own estimate's trust at 0 everywhere, E_I vanishes where the own estimate is
+    the nearer one and stays where the other person's (truth) is."""
+    import torch
+
+    from bundlebody.solve.problem import energy, make_problem
+
+    sequence = _with_bystander()
+    kp = torch.from_numpy(sequence.keypoints[:, 0]).to(torch.float64)
+    from bundlebody.fitting import rest_initialisation
+
+    truth = rest_initialisation(anny32, kp).to(torch.float64)
+    bent = truth.pose.clone()
+    bent[:, 1:] += 0.4
+    own_init = type(truth)(truth.shape, bent, truth.camera)
+    frames = torch.zeros(24, 1, dtype=torch.bool)
+    frames[[3, 9]] = True
+    problem = make_problem(anny32, kp[..., :2], kp[..., 2], own_init, PRESETS["kinetics"], (640.0, 480.0), candidate_inits=[truth],
+                           candidate_init_frames=frames, init_weights=torch.zeros(24, 17))  # fmt: skip
+    near_truth = type(truth)(truth.shape, truth.pose + 0.05, truth.camera)
+    e = energy(problem, near_truth, anny32.keypoint_rig(truth.shape.to(torch.float64)))
+    far = [t for t in range(24) if t not in (3, 9)]
+    assert float(e.initialisation_untruncated[far].abs().max()) < 1e-12  # own estimate picked: its trust (0) applies
+    assert float(e.initialisation_untruncated[[3, 9]].min()) > 1e-6  # the other estimate picked: weight 1
+
+
 def test_tracks_fitted_side_by_side_give_the_same_fits_in_track_order(people, anny32):
     sequence, serial = people
     parallel = fit_people(sequence, (640.0, 480.0), anny32, PRESETS["h36m"], FAST, focal_px=640.0, min_track_length=5, workers=2)

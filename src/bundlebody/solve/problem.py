@@ -75,7 +75,8 @@ class Problem:
             None: weak perspective (the paper's camera).
         principal: ``(2,)`` principal point, reference px (the image centre), used with ``focal``.
         init_weights: ``(T, K)`` in [0, 1]: how far E_I trusts each initial keypoint (e.g. the lifter's own
-            agreement with its mirrored prediction, :func:`bundlebody.init.lifter.keypoint_trust`); None: 1.
+            agreement with its mirrored prediction, :func:`bundlebody.init.lifter.keypoint_trust`); None: 1. In a
+            frame whose inner min of E_I picks another person's estimate the weights are 1.
     """
 
     body: BodyModel
@@ -284,11 +285,14 @@ def build_terms(problem: Problem, params: BodyParams, keypoints_3d: torch.Tensor
         out.append(Term("E_R", (reprojection_block(x, detected, confidence, rho["2d"]),), w.lambda_R, T, w.tau_R))
     init_3d = problem.keypoints_3d_init
     if w.use_prior:
-        if problem.candidates_3d_init is not None:  # inner min of E_I over the initial estimates (eq. 11)
-            per = rho["3d"].value(X[:, None] - problem.candidates_3d_init).sum((-1, -2)).detach()  # (T, Q)
-            init_3d = problem.candidates_3d_init[torch.arange(T), per.argmin(1)]
         one = X.new_ones(())
         trust = one if problem.init_weights is None else problem.init_weights.repeat_interleave(3, dim=1)  # (T, 3K)
+        if problem.candidates_3d_init is not None:  # inner min of E_I over the initial estimates (eq. 11)
+            per = rho["3d"].value(X[:, None] - problem.candidates_3d_init).sum((-1, -2)).detach()  # (T, Q)
+            chosen = per.argmin(1)
+            init_3d = problem.candidates_3d_init[torch.arange(T), chosen]
+            if problem.init_weights is not None:  # the trust is the track's own estimate's: 1 where another is nearer
+                trust = torch.where((chosen == 0)[:, None], trust, one)
         points = Block("points", (X - init_3d).reshape(T, -1), trust, rho["3d"])
         shape = Block("shape", (params.shape - problem.init.shape)[None], one * w.lambda_beta, rho["shape"])
         out.append(Term("E_I", (points, shape), w.lambda_I, T, w.tau_I))  # eq. 8, truncated at tau_I as a whole
