@@ -4,15 +4,28 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
-import threading
-import time
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from bundlebody._version import __version__
+from bundlebody.cli_common import (
+    check_backend,
+    check_detect_every,
+    check_lifter,
+    check_max_iters,
+    check_out_dir,
+    check_out_file,
+    check_overlay_style,
+    default_prior,
+    fail,
+    focal_option,
+    initialiser,
+    lifter_origin,
+    load_body,
+    prior_option,
+)
 from bundlebody.errors import BundleBodyError
 
 app = typer.Typer(
@@ -37,72 +50,6 @@ def main(
     """bundlebody: whole-video bundle adjustment (Arnab et al., CVPR 2019), offline and licence-clean."""
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
-def _fail(error: Exception) -> None:
-    typer.echo(f"error: {error}", err=True)
-    raise typer.Exit(code=2)
-
-
-class _Waiting:
-    """A one-line elapsed-time indicator for work that reports no progress of its own (Anny's first build)."""
-
-    def __init__(self, message: str, enabled: bool) -> None:
-        self.message, self.enabled = message, enabled
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        start = time.perf_counter()
-        while not self._stop.wait(1.0):
-            # ends with "\r": a log line printed meanwhile (Anny's own build note) starts at column 0 and
-            # overwrites the timer instead of being glued onto it; the next tick goes on the next line
-            sys.stderr.write(f"\r{self.message} {time.perf_counter() - start:4.0f} s\r")
-            sys.stderr.flush()
-
-    def __enter__(self) -> "_Waiting":
-        if self.enabled:
-            self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        if self.enabled:
-            self._thread.join()
-            sys.stderr.write("\n")
-
-
-def load_body(quiet: bool = False):
-    """The default body model, with a visible timer during its one-off first build."""
-    from bundlebody.body.anny_cache import anny_cache_ready
-
-    first = not anny_cache_ready()
-    with _Waiting("building the Anny body model once (a few minutes)...", enabled=first and not quiet):
-        from bundlebody.body.anny import AnnyBody
-
-        return AnnyBody()
-
-
-def _default_prior(body, quiet: bool):
-    try:
-        from bundlebody.prior.files import load_pose_prior
-    except ImportError:
-        return None
-    try:
-        return load_pose_prior("cmu")
-    except BundleBodyError as error:
-        if not quiet:
-            typer.echo(f"warning: no pose prior ({error}); E_J is off", err=True)
-        return None
-
-
-def _prior(path: Path | None, body, quiet: bool):
-    """``--prior PATH`` (a mixture npz, read as a user's file), or the default prior."""
-    if path is None:
-        return _default_prior(body, quiet)
-    from bundlebody.prior.files import load_gaussian_mixture
-
-    return load_gaussian_mixture(path)
 
 
 @app.command()
@@ -145,7 +92,7 @@ def doctor() -> None:
     from bundlebody.init.lifter import default_lifter_path
 
     lifter = default_lifter_path()
-    typer.echo(f"[ok] lifter in use: {lifter} ({lifter.stat().st_size / 1e6:.1f} MB; {_lifter_origin(lifter)}; fit/benchmark --lifter PATH picks another)"
+    typer.echo(f"[ok] lifter in use: {lifter} ({lifter.stat().st_size / 1e6:.1f} MB; {lifter_origin(lifter)}; fit/benchmark --lifter PATH picks another)"
                if lifter.exists() else f"[missing] lifter {lifter}: bundlebody init train")  # fmt: skip
     from bundlebody.video.models import blazepose_models_ready, models_dir
 
@@ -190,11 +137,11 @@ def fit(
     try:
         from bundlebody.fit_video import is_video
 
-        _check_max_iters(max_iters)
-        _check_detect_every(detect_every)
-        _check_overlay_style(overlay_style)
-        _check_out_dir(out)
-        _check_lifter(lifter, init)
+        check_max_iters(max_iters)
+        check_detect_every(detect_every)
+        check_overlay_style(overlay_style)
+        check_out_dir(out)
+        check_lifter(lifter, init)
         if is_video(input):
             backend = _video_backend(backend, detections)
             if detect_every is not None and (backend != "blazepose" or detections is not None):
@@ -208,74 +155,9 @@ def fit(
                                       where="--backend" if backend is not None else "--detect-every")  # fmt: skip
             _fit(input, out, solver, preset or "h36m", terms, init, max_iters, config, prior, quiet, focal or "none", lifter=lifter)
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     except OSError as error:  # e.g. the output folder became unwritable during the run
-        _fail(BundleBodyError(error.strerror or str(error), where=error.filename or "--out"))
-
-
-def _check_detect_every(detect_every: int | None) -> None:
-    """``--detect-every N``: checked before anything is loaded."""
-    if detect_every is not None:
-        from bundlebody.video.blazepose import check_detect_every
-
-        check_detect_every(detect_every, where="--detect-every")
-
-
-def _check_overlay_style(style: str) -> None:
-    from bundlebody.viz.overlay import STYLES
-
-    if style not in STYLES:
-        raise BundleBodyError(f"must be one of {', '.join(STYLES)}, got {style!r}", where="--overlay-style")
-
-
-def _check_max_iters(max_iters: int | None) -> None:
-    if max_iters is not None and not 1 <= max_iters <= 10**9:
-        raise BundleBodyError(f"must be a positive integer (at most 1,000,000,000), got {max_iters}", where="--max-iters")
-
-
-def _writable_ancestor(path: Path, option: str) -> None:
-    """The nearest existing folder above ``path`` must be a folder we may write into."""
-    parent = path.absolute().parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise BundleBodyError(f"cannot create {path}: {parent} is a file, not a folder", where=option)
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise BundleBodyError(f"cannot write into {parent} (permission denied)", where=option)
-
-
-def _check_out_dir(out: Path, option: str = "--out") -> None:
-    """An output folder: an existing folder, or one that can be created; checked before any work is done."""
-    if out.exists():
-        if not out.is_dir():
-            raise BundleBodyError(f"{out} exists and is not a folder (the output is a folder of files)", where=option)
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise BundleBodyError(f"cannot write into {out} (permission denied)", where=option)
-        return
-    _writable_ancestor(out, option)
-
-
-def _check_out_file(out: Path | None, option: str = "--out") -> None:
-    """An output file: not a folder, and in a folder that exists or can be created and is writable."""
-    if out is None:
-        return
-    if out.is_dir():
-        raise BundleBodyError(f"{out} is a folder; give a file name (e.g. {out / 'detections.npz'})", where=option)
-    _writable_ancestor(out, option)  # files are written by a rename in their folder: the folder must be writable
-
-
-def _check_backend(backend: str) -> None:
-    """A detector backend named on the command line, checked before anything is loaded or written; the
-    AGPL notice when it is yolo (once per command), and a clear error if its extra is not installed."""
-    from bundlebody.video.detect import BACKENDS
-
-    if backend not in BACKENDS:
-        raise BundleBodyError(f"unknown backend {backend!r} (have: {', '.join(BACKENDS)})", where="--backend")
-    if backend == "yolo":
-        from bundlebody.video.yolo import AGPL_NOTICE, yolo_weights_path
-
-        typer.echo(AGPL_NOTICE, err=True)
-        yolo_weights_path()
+        fail(BundleBodyError(error.strerror or str(error), where=error.filename or "--out"))
 
 
 def _video_backend(backend: str | None, detections: Path | None) -> str:
@@ -284,7 +166,7 @@ def _video_backend(backend: str | None, detections: Path | None) -> str:
         return "blazepose"
     if detections is not None:
         raise BundleBodyError("--backend picks the detector, but --detections reuses a file that is detected already", where="--backend")
-    _check_backend(backend)
+    check_backend(backend)
     return backend
 
 
@@ -299,7 +181,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         raise BundleBodyError("video not found", where=str(video))
     weights, solver_config = fit_settings(preset_name, terms, config, max_iters)
     body = load_body(quiet)
-    prior = _prior(prior_path, body, quiet)
+    prior = prior_option(prior_path, body, quiet)
     bars: dict = {}
 
     def status(stage: str, done: int, total: int) -> None:
@@ -315,7 +197,7 @@ def _fit_video(video, out, preset_name, terms, max_iters, config, prior_path, de
         bar.update(done - bar.n)
 
     summary = fit_video(video, out, body, weights, solver_config, prior, preset_name, detections, backend=backend,
-                        status=status, max_frames=max_frames, focal=focal, initialise=_initialiser("lifter", lifter), overlay=overlay, detect_every=detect_every,
+                        status=status, max_frames=max_frames, focal=focal, initialise=initialiser("lifter", lifter), overlay=overlay, detect_every=detect_every,
                         overlay_style=overlay_style)  # fmt: skip
     for bar in bars.values():
         bar.close()
@@ -352,10 +234,10 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     if keypoints.shape[0] == 0:
         raise BundleBodyError("the keypoint file has no frames", where=str(input))
     image_size = _image_size(sequence, input, quiet)
-    focal_px = _focal_px(focal, image_size)
+    focal_px = focal_option(focal, image_size)
     body = load_body(quiet)
-    prior = _prior(prior_path, body, quiet)
-    initialise = _initialiser(init, lifter)
+    prior = prior_option(prior_path, body, quiet)
+    initialise = initialiser(init, lifter)
     start = initialise(body, keypoints)
     trust = initial_trust(initialise, body, keypoints, start, weights)
     bar = None if quiet else tqdm(total=solver_config.max_iterations, desc=f"{solver} iterations", unit="it", leave=False)
@@ -387,11 +269,11 @@ def _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_
     if init.startswith("file:"):
         raise BundleBodyError(f"{input} has up to {sequence.max_people} people per frame; --init file: sets one person's "
                               "initialisation (use --init lifter or rest)", where="--init")  # fmt: skip
-    initialise = _initialiser(init, lifter)
+    initialise = initialiser(init, lifter)
     image_size = _image_size(sequence, input, quiet)
-    focal_px = _focal_px(focal, image_size)
+    focal_px = focal_option(focal, image_size)
     body = load_body(quiet)
-    prior = _prior(prior_path, body, quiet)
+    prior = prior_option(prior_path, body, quiet)
     bar = None if quiet else tqdm(desc="fit", unit="track", leave=True)
 
     def status(stage: str, done: int, total: int) -> None:
@@ -409,62 +291,12 @@ def _fit_people_file(sequence, input, out, solver, preset_name, weights, solver_
                    f"({tracked} tracked detections); wrote {out / 'summary.json'} and {out / 'tracks'}/<id>/fits.npz")  # fmt: skip
 
 
-def _focal_px(focal: str, image_size: tuple[float, float]) -> float | None:
-    """The ``--focal`` option in px (None: weak perspective), or a one-line error naming it."""
-    from bundlebody.camera import resolve_focal
-
-    try:
-        return resolve_focal(focal, image_size)
-    except ValueError as error:
-        raise BundleBodyError(str(error), where="--focal") from None
-
-
 def _image_size(sequence, input, quiet) -> tuple[float, float]:
     """The frame size (``KeypointSequence.frame_size``), with a note when it is guessed from the keypoints."""
     size = sequence.frame_size()
     if sequence.image_size is None and not quiet:
         typer.echo(f"note: {input} gives no image size; using {size[0]:.0f} x {size[1]:.0f} px from the keypoints' extent", err=True)
     return size
-
-
-def _lifter_origin(path: Path) -> str:
-    """The first line of a lifter's provenance that says what it was trained on (its .txt next to it)."""
-    txt = Path(path).with_suffix(".txt")
-    try:
-        lines = txt.read_text().splitlines()
-    except OSError:
-        return "no provenance file"
-    picked = [line for line in lines if line.startswith("Pseudo-labels:")] or [line for line in lines if line.startswith("Training:")]
-    return picked[0][:140] if picked else "provenance " + txt.name
-
-
-def _check_lifter(lifter: Path | None, init: str = "lifter") -> None:
-    """``--lifter PATH``: the file must load (checked before any work), and only with ``--init lifter``."""
-    if lifter is None:
-        return
-    if init != "lifter":
-        raise BundleBodyError(f"--lifter picks the lifter, but --init is {init!r}", where="--lifter")
-    from bundlebody.init.lifter import load_lifter
-
-    load_lifter(lifter)
-
-
-def _initialiser(init: str, lifter: Path | None = None):
-    """``--init``'s initialiser, ``(body, keypoints) -> BodyParams``: ``rest``, ``file:PATH`` or ``lifter`` (``--lifter``
-    PATH's, None: the shipped one), the one dispatch every command uses."""
-    from bundlebody.fitting import rest_initialisation
-
-    if init == "rest":
-        return rest_initialisation
-    if init.startswith("file:"):
-        from bundlebody.fitting import read_initialisation
-
-        return lambda body, keypoints: read_initialisation(Path(init[5:]), keypoints.shape[0], len(body.optimised_bones), body.shape_dim)
-    if init == "lifter":
-        from bundlebody.init.lifter import LifterInitialiser
-
-        return LifterInitialiser(lifter)
-    raise BundleBodyError(f"unknown initialisation {init!r} (rest | file:PATH | lifter)", where="--init")
 
 
 @app.command()
@@ -481,7 +313,7 @@ def demo(
         if mocap:
             from bundlebody.demo import run_demo
 
-            lines = run_demo(body, out, prior=_default_prior(body, quiet))
+            lines = run_demo(body, out, prior=default_prior(body, quiet))
             if not quiet:
                 for line in lines:
                     typer.echo(line)
@@ -492,7 +324,7 @@ def demo(
         with resources.as_file(clip) as video:
             _fit_video(Path(video), out, "h36m", "R,P,T", None, None, None, None, None, quiet)
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
 
 
 # ------------------------------------------------------------------------------------------------ export
@@ -543,7 +375,7 @@ def export(
     (videos, by default) uses its own focal length (focal_px), a weak-perspective fit an assumed one
     (--focal); nothing is smoothed."""
     try:
-        _check_out_file(out)
+        check_out_file(out)
         from bundlebody.export.api import export_fits
 
         result = export_fits(fits, format, out, up, focal, decimate, _body_for_fits(model, quiet))
@@ -553,7 +385,7 @@ def export(
             for path in result.paths:
                 typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
 
 
 # ------------------------------------------------------------------------------------------ view / report
@@ -585,7 +417,7 @@ def view(
     try:
         if not 0 <= port <= 65535:
             raise BundleBodyError(f"must be a port number from 1 to 65535 (or 0: any free port), got {port}", where="--port")
-        _check_out_file(out)
+        check_out_file(out)
         from bundlebody.viz.viewer import serve as serve_page
         from bundlebody.viz.viewer import write_viewer
 
@@ -600,9 +432,9 @@ def view(
         if serve:
             serve_page(result.path, port=port, ready=lambda url: typer.echo(f"serving {url} (Ctrl-C to stop)"))
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     except OSError as error:
-        _fail(BundleBodyError(str(error), where="--serve" if serve else "--out"))
+        fail(BundleBodyError(str(error), where="--serve" if serve else "--out"))
 
 
 @app.command()
@@ -614,111 +446,22 @@ def report(
     """A self-contained HTML report (plots embedded, no external resources): per-frame energy terms, E_norm,
     inlier frames, reprojection error, keypoint confidence and 2D overlay frames, one section per fit."""
     try:
-        _check_out_file(out)
+        check_out_file(out)
         from bundlebody.viz.report import write_report
 
         result = write_report(paths, out)
         if not quiet:
             typer.echo(f"wrote {result.path} ({len(result.fits)} fit(s), {result.path.stat().st_size / 1e6:.2f} MB)")
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
 
 
 # ---------------------------------------------------------------------------------------- end view / report
 
 
-# ------------------------------------------------------------------------------------------------ detect
-# `bundlebody detect`: everything lives in bundlebody.video; this block only parses options and reports.
+from bundlebody.cli_detect import detect  # noqa: E402  (bundlebody detect)
 
-
-@app.command()
-def detect(
-    video: Path = typer.Argument(..., help="A video file (anything FFmpeg reads: mp4, avi, mkv, webm...)."),
-    out: Path = typer.Option(..., "--out", help="Detections file: .npz or .json (bundlebody's keypoint format)."),
-    backend: str = typer.Option(
-        "blazepose", "--backend",
-        help="blazepose (MediaPipe BlazePose, Apache-2.0, multi-person; the default) | yolo (YOLO11n-pose, opt-in: "
-        "pip install 'bundlebody\\[yolo]'; its weights are AGPL-3.0).",
-    ),  # fmt: skip
-    start: int = typer.Option(0, "--start", help="First frame (0-based)."),
-    stop: Optional[int] = typer.Option(None, "--stop", help="Stop before this frame (default: the end)."),
-    tiles: str = typer.Option("default", "--tiles", help="Detector tiles for small people: default (0.6) | small (0.6,0.35) | none | comma-separated fractions of the short side."),
-    propagate: bool = typer.Option(False, "--propagate", help="Also re-run the landmark model where people were in the previous frame."),
-    detect_every: Optional[int] = typer.Option(None, "--detect-every", help="blazepose: run the person detector on every N-th frame, following people by their landmarks in between (default 1: every frame; 5 detects 1.4-2.6x faster, see docs/RESULTS.md)."),
-    min_score: Optional[float] = typer.Option(None, "--min-score", help="Detector score threshold (default: 0.5 blazepose, 0.25 yolo)."),
-    imgsz: Optional[int] = typer.Option(None, "--imgsz", help="yolo only: network input size, px (default 640; 1280 finds small people, ~4x slower)."),
-    quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
-) -> None:
-    """Detect people's 2D COCO-17 keypoints in every frame of a video and write them once, for `bundlebody fit`."""
-    try:
-        _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet, imgsz, detect_every)
-    except BundleBodyError as error:
-        _fail(error)
-    except OSError as error:  # e.g. the output folder became unwritable during the run
-        _fail(BundleBodyError(error.strerror or str(error), where=error.filename or "--out"))
-
-
-def _detect_tiles(tiles: str):
-    from bundlebody.video.blazepose import DEFAULT_TILES, SMALL_PEOPLE_TILES
-
-    named = {"default": DEFAULT_TILES, "small": SMALL_PEOPLE_TILES, "none": ()}
-    if tiles in named:
-        return named[tiles]
-    try:
-        return tuple(float(v) for v in tiles.split(",") if v.strip())
-    except ValueError:
-        raise BundleBodyError(f"expected default | small | none | fractions like 0.6,0.35, got {tiles!r}", where="--tiles") from None
-
-
-def _detect(video, out, backend, start, stop, tiles, propagate, min_score, quiet, imgsz=None, detect_every=None) -> None:
-    import time as _time
-
-    from tqdm import tqdm
-
-    from bundlebody.video.decode import probe
-    from bundlebody.video.detect import detect_video, make_detector, write_detections
-
-    if out.suffix.lower() not in (".npz", ".json"):
-        raise BundleBodyError("the detections file must end in .npz or .json", where=str(out))
-    _check_detect_every(detect_every)
-    _check_out_file(out)
-    _check_backend(backend)
-    if backend == "blazepose":
-        if imgsz is not None:
-            raise BundleBodyError("--imgsz is a yolo option (blazepose: use --tiles)", where="--backend blazepose")
-        options = dict(tiles=_detect_tiles(tiles), propagate=propagate, min_detection_score=0.5 if min_score is None else min_score)
-        if detect_every is not None:
-            options["detect_every"] = detect_every
-    else:  # yolo
-        if tiles != "default" or propagate or detect_every is not None:
-            raise BundleBodyError("--tiles, --propagate and --detect-every are BlazePose options (yolo: use --imgsz)", where="--backend yolo")
-        options = dict(imgsz=640 if imgsz is None else imgsz)
-        if min_score is not None:
-            options["min_detection_score"] = min_score
-    info = probe(video)
-    detector = make_detector(backend, **options)
-    total = info.estimated_frames
-    if total is not None:
-        total = max(0, (min(total, stop) if stop is not None else total) - start)
-    bar = tqdm(total=total, desc="detecting", unit="frame", disable=quiet)
-    found = [0]
-
-    def progress(index, detections) -> None:
-        found[0] += len(detections)
-        bar.update(1)
-        bar.set_postfix(people=len(detections))
-
-    began = _time.perf_counter()
-    sequence = detect_video(video, detector, start=start, stop=stop, progress=progress)
-    bar.close()
-    path = write_detections(out, sequence)
-    if not quiet:
-        frames = sequence.num_frames
-        typer.echo(
-            f"{frames} frames ({info.width} x {info.height}, {info.fps or 0:g} fps), {found[0] / max(frames, 1):.2f} people/frame, "
-            f"{1000 * (_time.perf_counter() - began) / max(frames, 1):.0f} ms/frame; wrote {path}"
-        )
-
+app.command()(detect)
 
 from bundlebody.training.cli import init_app, prior_app  # noqa: E402  (training sub-commands)
 
@@ -733,107 +476,9 @@ from bundlebody.cli_dataset import dataset_app  # noqa: E402  (bundlebody datase
 
 app.add_typer(dataset_app, name="dataset")
 
-benchmark_app = typer.Typer(help="Accuracy benchmarks on free real motion (the paper's Table 1 ablation).", no_args_is_help=True)
+from bundlebody.cli_benchmark import benchmark_app  # noqa: E402  (bundlebody benchmark mocap | aist)
+
 app.add_typer(benchmark_app, name="benchmark")
-
-
-@benchmark_app.command("mocap")
-def benchmark_mocap(
-    paths: list[Path] = typer.Argument(..., help="Sequences in the shared mocap npz format (files or folders)."),
-    observation: str = typer.Option("detector", help="gt (exact projections) | detector (detector-like noise)."),
-    fps: float = typer.Option(10.0, help="Resample the motion to this frame rate."),
-    seed: int = typer.Option(0, help="Seed of the virtual camera and the observation noise."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results JSON here."),
-    rows: str = typer.Option("init,E_R,E_R+E_P,E_R+E_P+E_T", help="Rows to run (comma-separated)."),
-    preset: str = typer.Option("h36m", help="Energy weights preset."),
-    max_frames: Optional[int] = typer.Option(300, help="Frames per sequence at most (after resampling)."),
-    init: str = typer.Option("lifter", help="Per-frame initialiser for every row: lifter | rest."),
-    config: Optional[Path] = typer.Option(None, help="TOML file with \\[energy] and \\[solver] overrides (as fit --config)."),
-    focal: str = typer.Option("none", "--focal", help="Fit with: none (weak perspective) | auto (perspective, focal = the 1280 px image side) | PX."),
-    quiet: bool = typer.Option(False, "--quiet"),
-    lifter: Optional[Path] = typer.Option(None, "--lifter", help="A lifter .pt for --init lifter (default: the shipped one)."),
-    write_observations: Optional[Path] = typer.Option(None, "--write-observations", help="Also write each sequence's 2D observations (what is fitted) to DIR/<name>.json (keypoints with image size and fps; `dataset build` reads them)."),
-) -> None:
-    """Run init / E_R / E_R+E_P / E_R+E_P+E_T on each sequence; print a table like the paper's and write JSON."""
-    try:
-        if write_observations is not None:
-            _check_out_dir(write_observations, "--write-observations")
-        _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset, max_frames, init, quiet, config, focal,
-                         lifter=lifter, write_observations=write_observations)  # fmt: skip
-    except BundleBodyError as error:
-        _fail(error)
-
-
-def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name, max_frames, init, quiet, config=None, focal="none",
-                     lifter=None, write_observations=None) -> None:
-    from tqdm import tqdm
-
-    from bundlebody.config import fit_settings, settings_dict
-    from bundlebody.experiments.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, format_table, run_benchmark
-    from bundlebody.io.atomic import atomic_write_json
-
-    if observation not in ("gt", "detector"):
-        raise BundleBodyError(f"observation must be gt or detector, got {observation!r}", where="--observation")
-    chosen = [r.strip() for r in rows.split(",") if r.strip()]
-    unknown = [r for r in chosen if r not in ROWS]
-    if unknown:
-        raise BundleBodyError(f"unknown rows {unknown} (have {', '.join(ROWS)})", where="--rows")
-    files = expand_paths(paths)
-    missing = [str(f) for f in files if not f.exists()]
-    if missing or not files:
-        raise BundleBodyError(f"no such sequence file(s): {', '.join(missing) or 'none given'}", where="PATH")
-    weights, solver_config = fit_settings(preset_name, None, config)
-    focal_px = _focal_px(focal, IMAGE_SIZE)
-    _check_lifter(lifter, init)
-    if init.startswith("file:"):
-        raise BundleBodyError("the benchmark initialises each sequence itself: lifter | rest", where="--init")
-    initialise = _initialiser(init, lifter)
-    body = load_body(quiet)
-    prior = _default_prior(body, quiet)
-    sequences = run_benchmark(body, tqdm(files, desc="sequences", disable=quiet), initialise, prior, observation, fps, seed, chosen,
-                              weights, solver_config, max_frames, focal_px, write_observations)  # fmt: skip
-    averaged = average_rows([s["rows"] for s in sequences])
-    report = {
-        "rows": averaged, "sequences": sequences, "observation": observation, "fps": fps, "seed": seed,
-        "preset": preset_name, "init": init, "version": __version__, "focal_px": focal_px, "lifter": str(lifter) if lifter else "shipped",
-        "settings": settings_dict(weights, solver_config),
-    }  # fmt: skip
-    camera = "weak perspective" if focal_px is None else f"perspective f={focal_px:g} px"
-    typer.echo(format_table(averaged, f"{len(files)} sequence(s), observation={observation}, fps={fps:g}, seed={seed}, preset={preset_name}"
-                            + (f" + {config}" if config is not None else "") + f", {camera}"))  # fmt: skip
-    if json_out is not None:
-        atomic_write_json(json_out, report)
-        if not quiet:
-            typer.echo(f"wrote {json_out}")
-
-
-@benchmark_app.command("aist")
-def benchmark_aist(
-    sequence: Path = typer.Argument(..., help="The AIST++ sequence in the shared npz format."),
-    setting: Path = typer.Argument(..., help="Its camera calibration (AIST++ setting*.json)."),
-    fps: float = typer.Option(10.0, help="Resample to this frame rate."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the per-view results JSON here."),
-    quiet: bool = typer.Option(False, "--quiet"),
-) -> None:
-    """Real cameras: project the sequence's real 3D keypoints into each calibrated camera, fit from each view."""
-    try:
-        from bundlebody.experiments.mocap_benchmark import ROWS, format_table, run_rows
-        from bundlebody.experiments.real_cameras import aist_view_clips
-        from bundlebody.init.lifter import lifter_initialisation
-        from bundlebody.io.atomic import atomic_write_json
-
-        body = load_body(quiet)
-        prior = _default_prior(body, quiet)
-        views = {}
-        for camera, clip in aist_view_clips(body, sequence, setting, fps):
-            rows, _ = run_rows(body, clip, lifter_initialisation, prior, ROWS)
-            views[camera.name] = rows
-            typer.echo(format_table(rows, f"{clip.name} ({clip.observations.shape[0]} frames, gt observations)"))
-        if json_out is not None:
-            atomic_write_json(json_out, {"sequence": str(sequence), "setting": str(setting), "fps": fps, "views": views, "version": __version__})
-    except BundleBodyError as error:
-        _fail(error)
-
 
 if __name__ == "__main__":  # pragma: no cover
     app()

@@ -7,15 +7,11 @@ from typing import List, Optional
 
 import typer
 
+from bundlebody.cli_common import fail
 from bundlebody.errors import BundleBodyError
 
 dataset_app = typer.Typer(help="Pseudo-labelled 3D datasets from many videos (the paper's data engine, on Ray).",
                           no_args_is_help=True, add_completion=False)  # fmt: skip
-
-
-def _fail(error: Exception) -> None:
-    typer.echo(f"error: {error}", err=True)
-    raise typer.Exit(code=2)
 
 
 @dataset_app.command("build")
@@ -107,7 +103,7 @@ def build(
             if bar is not None:
                 bar.close()
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     counts = compiled.summary["counts"]
     typer.echo(f"{counts['videos']} clips ({counts['videos_failed']} failed), {counts['selected_tracks']} of {counts['tracks']} tracks "
                f"selected, {counts['inlier_frames']} inlier frames; wrote {out / 'dataset.json'}, {out / 'clips.parquet'}, "
@@ -126,7 +122,7 @@ def stats(
         typer.echo(table3(dataset))
         path = enorm_histogram(dataset, plot or dataset / "enorm_histogram.png")
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     typer.echo(f"wrote {path}")
 
 
@@ -144,7 +140,7 @@ def show(
         page = show_clip(dataset, video_id, out)
         overlay = show_overlay(dataset, video_id, page.with_suffix(".mp4"), body=AnnyBody)  # the default model, loaded if it draws
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     typer.echo(f"wrote {page}" + (f"; overlay {overlay}" if overlay else " (no overlay: a keypoint input, or the video is not readable)"))
 
 

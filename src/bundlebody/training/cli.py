@@ -23,6 +23,7 @@ from typing import Optional
 
 import typer
 
+from bundlebody.cli_common import fail
 from bundlebody.errors import BundleBodyError
 
 REPO = Path(__file__).resolve().parents[3]
@@ -34,11 +35,6 @@ init_app = typer.Typer(help="The per-frame initialiser (the lifter, lifter.pt)."
 train_app = typer.Typer(help="Rebuild bundlebody's learned files.", no_args_is_help=True, add_completion=False)
 train_app.add_typer(prior_app, name="prior")
 train_app.add_typer(init_app, name="init")
-
-
-def _fail(error: Exception) -> None:
-    typer.echo(f"error: {error}", err=True)
-    raise typer.Exit(code=2)
 
 
 def _mocap(path: Optional[Path]) -> Path:
@@ -76,7 +72,7 @@ def prior_fit(
         summary = build_priors(mocap_dir, out, body=body, use_cache=not no_cache)
         plot_samples(load_gaussian_mixture(Path(out) / "pose_prior_cmu.npz"), body, plot)
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     typer.echo(json.dumps(summary, indent=1))
 
 
@@ -116,7 +112,7 @@ def init_train(
     try:
         summary = train_lifter(_mocap(mocap), out, cfg, progress=lambda m: typer.echo(m), command=command)
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     typer.echo(json.dumps(summary, indent=1))
 
 
@@ -175,7 +171,7 @@ def _init_finetune(mocap, out: Path, changes: dict, threads: int, pseudo: Pseudo
                               w_prior=pseudo.prior)  # fmt: skip
         summary = finetune_lifter(_mocap(mocap), out, labels, cfg, config, pseudo.init_from, progress=lambda m: typer.echo(m), command=command)
     except BundleBodyError as error:
-        _fail(error)
+        fail(error)
     summary.pop("history", None)
     typer.echo(json.dumps(summary, indent=1))
 
