@@ -21,7 +21,10 @@ keeping bad ones) on the calibration set, where a clip is *bad* when its PA-MPJP
 percentile of the clean calibration clips'. Printed per set: Spearman's rank correlation of E_norm and
 PA-MPJPE, the mean PA-MPJPE of selected vs rejected clips, and of inlier vs outlier frames.
 
-    OMP_NUM_THREADS=1 python benchmarks/enorm_calibration.py [--frames 100] [--validation 12] [--json OUT]
+``--config TOML`` fits every clip with those settings (``dataset build --config``'s), so the threshold can be chosen
+for another energy (e.g. ``[energy] init_trust_m = 0.03``, E_I weighted by the lifter's doubt).
+
+    OMP_NUM_THREADS=1 python benchmarks/enorm_calibration.py [--frames 100] [--validation 12] [--config TOML] [--json OUT]
 """
 
 from __future__ import annotations
@@ -41,12 +44,12 @@ import torch  # noqa: E402
 from bundlebody.body.anny import AnnyBody  # noqa: E402
 from bundlebody.body.model import LIMB12_STD17  # noqa: E402
 from bundlebody.body.rig import rig_keypoints  # noqa: E402
-from bundlebody.config import preset  # noqa: E402
+from bundlebody.config import fit_settings  # noqa: E402
 from bundlebody.eval import metrics  # noqa: E402
 from bundlebody.experiments.mocap_benchmark import STD17_HIPS, make_benchmark_clip  # noqa: E402
 from bundlebody.fit_video import inlier_frames  # noqa: E402
-from bundlebody.fitting import fit_keypoints  # noqa: E402
-from bundlebody.init.lifter import lifter_initialisation  # noqa: E402
+from bundlebody.fitting import fit_keypoints, initial_trust  # noqa: E402
+from bundlebody.init.lifter import LifterInitialiser  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,11 +86,14 @@ def frame_errors(body, params, clip) -> np.ndarray:
     return 1000 * metrics.pa_mpjpe(pred[:, limbs], gt[:, limbs], np.repeat(clip.valid[:, None], len(limbs), 1))
 
 
-def run_set(body, prior, paths: list[Path], frames: int, seed: int, label: str) -> list[dict]:
+def run_set(body, prior, paths: list[Path], frames: int, seed: int, label: str, config: Path | None = None) -> list[dict]:
+    """Every clip of ``paths`` in each corruption, fitted as ``dataset build`` fits it (``config``: its ``--config``
+    settings TOML on the ``h36m`` preset, e.g. ``[energy] init_trust_m``)."""
     clips = []
     for i, path in enumerate(paths):
         clips.append(make_benchmark_clip(body, path, "detector", fps=10.0, seed=seed + i, max_frames=frames))
-    weights = preset("h36m")
+    weights, solver_config = fit_settings("h36m", None, config)
+    initialise = LifterInitialiser(None)
     rows = []
     rng = np.random.default_rng(seed)
     for i, clip in enumerate(clips):
@@ -96,8 +102,10 @@ def run_set(body, prior, paths: list[Path], frames: int, seed: int, label: str) 
             t0 = time.perf_counter()
             obs = corrupt(clip.observations, other, kind, rng)
             keypoints = torch.from_numpy(obs)
-            fit = fit_keypoints(body, keypoints, clip.image_size, weights, "lm", init=lifter_initialisation(body, keypoints),
-                                prior=prior, preset="h36m")  # fmt: skip
+            start = initialise(body, keypoints)
+            trust = initial_trust(initialise, body, keypoints, start, weights)
+            fit = fit_keypoints(body, keypoints, clip.image_size, weights, "lm", solver_config, init=start, prior=prior, preset="h36m",
+                                init_weights=trust)  # fmt: skip
             errors = frame_errors(body, fit.params, clip)
             inliers = inlier_frames(fit)
             motion = np.linalg.norm(np.diff(fit.keypoints_3d.numpy(), axis=0), axis=-1).sum(-1)  # (T-1,) m per frame pair
@@ -173,6 +181,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=100, help="frames per clip (10 fps)")
     parser.add_argument("--validation", type=int, default=12, help="HDM05 bd sequences in the validation set")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--config", type=Path, default=None,
+                        help="a settings TOML every clip is fitted with (dataset build --config), e.g. [energy] init_trust_m = 0.03")
     parser.add_argument("--from-json", type=Path, default=None, help="recompute the figures from an earlier run's rows (no fitting)")
     args = parser.parse_args()
     if args.from_json:
@@ -189,8 +199,8 @@ def main() -> None:
     actor_bd = sorted((MOCAP / "npz" / "hdm05").glob("HDM_bd_*.npz"))
     validation = actor_bd[:: max(1, len(actor_bd) // args.validation)][: args.validation]
     t0 = time.perf_counter()
-    cal_rows = run_set(body, prior, calibration, args.frames, 100, "calibration")
-    val_rows = run_set(body, prior, validation, args.frames, 500, "validation")
+    cal_rows = run_set(body, prior, calibration, args.frames, 100, "calibration", args.config)
+    val_rows = run_set(body, prior, validation, args.frames, 500, "validation", args.config)
     summarise(cal_rows, val_rows, args.json, time.perf_counter() - t0)
 
 

@@ -9,6 +9,8 @@ engine's own pseudo-labels?
    the track shows another person for a while, as an in-the-wild tracker does (``benchmarks/enorm_calibration.py``'s
    ``wrong person``, a contiguous quarter of the frames, or ``swap``, from the middle on: the take made before it,
    moved 150-350 px), the corruptions the paper's selection exists to reject; those frames get no truth.
+   ``--pool-config TOML`` fits every pool build with those settings, ``--pool-enorm-threshold T`` selects at E_norm <= T
+   (``dataset build --enorm-threshold``; e.g. the threshold ``benchmarks/enorm_calibration.py --config`` chose for them).
 2. **build** -- ``bundlebody dataset build OBS --out POOL --keep-rejected --min-track-frames N`` (1 s: 10 at 10 fps; plus any ``--real`` dataset
    built the same way from real clips).
 3. **train** -- ``bundlebody init train --pseudo-labels POOL ... --seed S --out L.pt`` for each row and seed
@@ -28,7 +30,9 @@ engine's own pseudo-labels?
    ``round2half`` / ``round3half`` (round 2's / 3's labels at 0.5), ``round2quarter`` (round 2's at 0.25),
    ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
    ``round2quarterreplay`` (at 0.25 with 512), ``round2qrteacher`` (the same with the bone rotations held
-   near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05; ``round2qrteacher01``: 0.01).
+   near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05; ``round2qrteacher01``: 0.01),
+   ``noselround2quarterreplay`` (``round2quarterreplay`` on every observed frame). ``--round2-from ROW``: round 2's
+   pool is fitted from that row's seed-0 lifter instead of ``p100``'s (e.g. ``quarterreplay``).
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
    does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
@@ -93,7 +97,8 @@ TRAIN_ROWS = {
     "round2quarterreplay": None,  # round2's labels at weight 0.25, twice the mocap samples per step
     "round2qrteacher": None,  # round2quarterreplay with the bone rotations held near the base's on pseudo samples
     "round2qrteacher01": None,  # the same with the teacher term at 0.01
-    "round2": None,  # needs the p100 seed-0 lifter first
+    "noselround2quarterreplay": None,  # round2quarterreplay without selection: every observed frame of round 2's pool
+    "round2": None,  # needs the p100 seed-0 lifter first (or --round2-from's)
     "round3": None,  # needs the round2 seed-0 lifter
 }
 
@@ -138,7 +143,29 @@ CUSTOM_ROWS = {
     "round2quarterreplay": CustomRow(0.25, 512),
     "round2qrteacher": CustomRow(0.25, 512, 0.05),
     "round2qrteacher01": CustomRow(0.25, 512, 0.01),
+    "noselround2quarterreplay": CustomRow(0.25, 512, selection=False),
 }
+
+
+def row_round(row: str) -> int:
+    """The relabelling round whose labels ``row`` trains on: 2 for ``round2...`` and ``noselround2...`` rows, 3 for
+    round 3's, else 1 (the pool fitted from the base lifter)."""
+    name = row.removeprefix("nosel")
+    return int(name[5]) if name.startswith(("round2", "round3")) else 1
+
+
+def round_source(work: Path, k: int, round2_from: str) -> str:
+    """The row whose seed-0 lifter fits round ``k``'s pool: ``round2_from`` (``--round2-from``, stamped into ``work``
+    with the round-2 pool; another one on the same folder is refused) for round 2, ``round2`` for round 3."""
+    if k == 3:
+        return "round2"
+    stamp = work / "pool_round2_from.txt"
+    if not stamp.exists():  # a round-2 pool made before the stamp came from p100
+        stamp.write_text(("p100" if (work / "pool_round2" / "dataset.json").exists() else round2_from) + "\n")
+    kept = stamp.read_text().strip()
+    if kept != round2_from:
+        raise SystemExit(f"{work} holds a round-2 pool fitted from {kept}_s0; --round2-from {round2_from} needs another --work")
+    return kept
 
 
 def log(message: str) -> None:
@@ -180,12 +207,13 @@ def _pool_part(args: tuple[list[tuple[int, str]], str, float, float]) -> dict[st
     return truth
 
 
-def pool_setting(work: Path, name: str, requested: float, before: float) -> float:
-    """A pool setting (``fps``, ``wrong_person``), written into ``work`` when the pool is made: a rerun keeps it,
-    and a different value on an existing pool is refused (``before``: what a pool made before the stamp had)."""
+def pool_setting(work: Path, name: str, requested: float, before: float, made: str = "truth.npz") -> float:
+    """A pool setting (``fps``, ``wrong_person``, ``enorm_threshold``), written into ``work`` when the pool is made:
+    a rerun keeps it, and a different value on an existing pool is refused (``before``: what a pool made before the
+    stamp had, when ``made``, the file the setting shaped, exists without a stamp)."""
     stamp = work / f"pool_{name}.txt"
     if not stamp.exists():
-        stamp.write_text(f"{before if (work / 'truth.npz').exists() else requested}\n")
+        stamp.write_text(f"{before if (work / made).exists() else requested}\n")
     value = stamped(work, name)
     if value != requested:
         raise SystemExit(f"{work} holds a pool with {name} {value:g}; --pool-{name.replace('_', '-')} {requested:g} needs another --work")
@@ -252,6 +280,9 @@ def build(work: Path, out: Path, workers: int, lifter: Path | None = None) -> No
            "--min-track-frames", str(round(MIN_TRACK_SECONDS * fps))]
     if (work / "pool_config.toml").exists():
         cmd += ["--config", str(work / "pool_config.toml")]
+    threshold = stamped(work, "enorm_threshold")
+    if threshold > 0:
+        cmd += ["--enorm-threshold", f"{threshold:g}"]
     if lifter is not None:
         cmd += ["--lifter", str(lifter)]
     run(cmd, work / f"{out.name}.log")
@@ -267,7 +298,7 @@ def train_command(work: Path, row: str, seed: int, datasets: list[Path], mocap: 
         return [sys.executable, __file__, "--work", str(work), "--mocap", str(mocap), "_custom", "--row", row, "--seed", str(seed),
                 *sum((["--dataset", str(d)] for d in datasets), [])]  # fmt: skip
     flags = (TRAIN_ROWS[row] or []) + ["--pseudo-weight", "1", "--batch", str(TABLE_MOCAP_BATCH)]  # the table's rows: weight 1, 256 mocap
-    data = [work / f"pool_{row}"] + datasets[1:] if row in ("round2", "round3") else datasets
+    data = [work / f"pool_{row}"] + datasets[1:] if row_round(row) > 1 else datasets
     return [str(BIN / "bundlebody"), "init", "train", *sum((["--pseudo-labels", str(d)] for d in data), []), *flags,
             "--mocap", str(mocap), "--seed", str(seed), "--out", str(out)]  # fmt: skip
 
@@ -321,18 +352,19 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
     if row == "oracle":
         labels, pcfg = oracle_labels(work, datasets, seed), PseudoConfig(w_pa=1.0, w_2d=1.0)
     else:
-        if row.startswith(("round2", "round3")):
-            datasets = [work / f"pool_{row[:6]}", *datasets[1:]]
+        if row_round(row) > 1:
+            datasets = [work / f"pool_round{row_round(row)}", *datasets[1:]]
         labels = read_pseudo_labels(datasets, selection=custom.selection, seed=seed)
         pcfg = PseudoConfig(w_pa=custom.weight, w_2d=custom.weight, w_teacher=custom.teacher, w_prior=custom.prior)
     finetune_lifter(mocap, lifter_path(work, row, seed), labels, cfg, pcfg, command=f"benchmarks/weak_supervision.py _custom --row {row} --seed {seed}")
 
 
-def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets: list[Path], jobs: int, workers: int) -> None:
-    """Fine-tune every ``(row, seed)`` of ``items`` not done yet, ``jobs`` at a time in the given order;
-    ``round2`` rows last (they need the ``p100`` seed-0 lifter and a second build)."""
+def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets: list[Path], jobs: int, workers: int,
+                round2_from: str = "p100") -> None:
+    """Fine-tune every ``(row, seed)`` of ``items`` not done yet, ``jobs`` at a time in the given order; the rows of
+    relabelling round ``k`` (:func:`row_round`) after round ``k - 1``'s and a build of the pool fitted from
+    :func:`round_source`'s seed-0 lifter."""
     (work / "lifters").mkdir(parents=True, exist_ok=True)
-    todo = [(r, s) for r, s in items if r not in ("round2", "round3") and not lifter_path(work, r, s).exists()]
 
     def one(item):
         row, seed = item
@@ -340,14 +372,17 @@ def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets:
         run(train_command(work, row, seed, datasets, mocap), work / "lifters" / f"{row}_s{seed}.log")
         (work / "lifters" / f"{row}_s{seed}.seconds").write_text(f"{time.perf_counter() - t0:.1f}\n")
 
-    with ThreadPoolExecutor(jobs) as ex:
-        list(ex.map(one, todo))
-    for k in (2, 3):
-        again = [(r, s) for r, s in items if r == f"round{k}" and not lifter_path(work, r, s).exists()]
-        if again:
-            build(work, work / f"pool_round{k}", workers, lifter=lifter_path(work, "p100" if k == 2 else f"round{k - 1}", 0))
-            with ThreadPoolExecutor(jobs) as ex:
-                list(ex.map(one, again))
+    for k in (1, 2, 3):
+        todo = [(r, s) for r, s in items if row_round(r) == k and not lifter_path(work, r, s).exists()]
+        if not todo:
+            continue
+        if k > 1:
+            source = lifter_path(work, round_source(work, k, round2_from), 0)
+            if not source.exists():
+                raise SystemExit(f"round {k} is fitted from {source}: train that row (seed 0) first")
+            build(work, work / f"pool_round{k}", workers, lifter=source)
+        with ThreadPoolExecutor(jobs) as ex:
+            list(ex.map(one, todo))
 
 
 # ------------------------------------------------------------------------------------------ evaluation
@@ -505,8 +540,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--work", type=Path, default=Path("ws-work"))
     p.add_argument("--mocap", type=Path, default=SHARED / "mocap")
-    p.add_argument("--seeds", default="0,1,2", help="the first must be 0 (round2 starts from p100_s0)")
+    p.add_argument("--seeds", default="0,1,2", help="the first must be 0 (round 2 starts from a seed-0 lifter)")
     p.add_argument("--rows", default=",".join(TRAIN_ROWS), help="training rows: " + ", ".join(TRAIN_ROWS))
+    p.add_argument("--round2-from", default="p100", help="the round-1 row whose seed-0 lifter fits round 2's pool (stamped into --work)")
     p.add_argument("--one-seed-rows", default="nosel,full,round3,half,quarter,round3half", help="rows trained with the first seed only (time)")
     p.add_argument("--real", type=Path, action="append", default=[], help="a dataset built from real clips (with --keep-rejected), added to the pool")
     p.add_argument("--jobs", type=int, default=2)
@@ -516,6 +552,8 @@ def main() -> None:
     p.add_argument("--pool-fps", type=float, default=FPS, help="the pool's frame rate (the held-out sets stay at 10 fps)")
     p.add_argument("--pool-config", type=Path, default=None,
                    help="a settings TOML for the pool's fits (dataset build --config), e.g. [energy] init_trust_m = 0.03")
+    p.add_argument("--pool-enorm-threshold", type=float, default=0.0,
+                   help="dataset build --enorm-threshold for every pool build (0: build's calibrated default), e.g. one calibrated for --pool-config's energy")
     p.add_argument("--pool-wrong-person", type=float, default=0.0,
                    help="share of the pool's takes whose track shows another person for a while (a quarter of it, or from the middle on)")
     sub = p.add_subparsers(dest="internal")
@@ -535,6 +573,9 @@ def main() -> None:
         raise SystemExit(f"--pool-wrong-person must be in [0, 1], got {a.pool_wrong_person:g}")
     fps = pool_setting(a.work, "fps", a.pool_fps, FPS)
     wrong_person = pool_setting(a.work, "wrong_person", a.pool_wrong_person, 0.0)
+    if a.pool_enorm_threshold < 0:
+        raise SystemExit(f"--pool-enorm-threshold must be >= 0 (0: the default), got {a.pool_enorm_threshold:g}")
+    pool_setting(a.work, "enorm_threshold", a.pool_enorm_threshold, 0.0, made="pool/dataset.json")
     pool_config(a.work, a.pool_config)
     stage_pool(a.work, a.mocap, a.jobs, fps, wrong_person)
     if a.stop_after == "pool":
@@ -547,27 +588,31 @@ def main() -> None:
     one = set(a.one_seed_rows.split(","))
     datasets = [a.work / "pool", *a.real]
     items = [(r, s) for s in seeds for r in rows if s == seeds[0] or r not in one]  # every row's first seed first
-    stage_train(a.work, a.mocap, items, datasets, a.jobs, a.workers)
+    stage_train(a.work, a.mocap, items, datasets, a.jobs, a.workers, a.round2_from)
     if a.stop_after == "train":
         return
     results = stage_eval(a.work, a.mocap, a.jobs)
     out = table(results, a.work)
     seconds = {p.stem: float(p.read_text()) for p in (a.work / "lifters").glob("*.seconds")}
     quality_file = a.work / "label_quality.json"
-    if not quality_file.exists():
-        log("label quality on the pool (truth known)")
+    quality = json.loads(quality_file.read_text()) if quality_file.exists() else {}
+    pools = {"round 1 (base lifter's fits)": a.work / "pool"}
+    for k in (2, 3):
+        if (a.work / f"pool_round{k}" / "dataset.json").exists():
+            pools[f"round {k} ({round_source(a.work, k, a.round2_from)}_s0's fits)"] = a.work / f"pool_round{k}"
+    for name, pool in pools.items():
+        if name in quality:
+            continue
+        log(f"label quality of {name} on the pool (truth known)")
         chosen: dict[str, str | None] = {"base lifter": None}
-        for row in ("p100", "oracle"):
-            if lifter_path(a.work, row, 0).exists():
-                chosen[f"{row}_s0"] = str(lifter_path(a.work, row, 0))
-        quality = {"round 1 (base lifter's fits)": label_quality(a.work, a.work / "pool", chosen)}
-        if (a.work / "pool_round2" / "dataset.json").exists():
-            quality["round 2 (p100_s0's fits)"] = label_quality(a.work, a.work / "pool_round2", {"base lifter": None})
-        if (a.work / "pool_round3" / "dataset.json").exists():
-            quality["round 3 (round2_s0's fits)"] = label_quality(a.work, a.work / "pool_round3", {"base lifter": None})
+        if pool == a.work / "pool":
+            for row in ("p100", "oracle"):
+                if lifter_path(a.work, row, 0).exists():
+                    chosen[f"{row}_s0"] = str(lifter_path(a.work, row, 0))
+        quality[name] = label_quality(a.work, pool, chosen)
         quality_file.write_text(json.dumps(quality, indent=1))
-    quality = json.loads(quality_file.read_text())
     summary = {"pool_actors": POOL_ACTORS, "held_out_actor": HELD_OUT_ACTOR, "fps": FPS, "max_frames": MAX_FRAMES, "pool_fps": fps, "pool_wrong_person": wrong_person,
+               "pool_enorm_threshold": stamped(a.work, "enorm_threshold") or None,
                "pool_config": (a.work / "pool_config.toml").read_text() if (a.work / "pool_config.toml").exists() else None,
                "datasets": [str(d) for d in datasets], "pool": json.loads((a.work / "pool" / "dataset.json").read_text()).get("counts"),
                "train_seconds": seconds, "label_quality": quality, "eval": results, **out,
