@@ -31,7 +31,8 @@ engine's own pseudo-labels?
    ``round2replay`` / ``round2replay4x`` (round 2's at 0.5 with 512 / 1024 mocap samples per step),
    ``round2quarterreplay`` (at 0.25 with 512), ``round2qrteacher`` (the same with the bone rotations held
    near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05; ``round2qrteacher01``: 0.01),
-   ``noselround2quarterreplay`` (``round2quarterreplay`` on every observed frame). ``--round2-from ROW``: round 2's
+   ``noselround2quarterreplay`` (``round2quarterreplay`` on every observed frame), ``round2quarterreplayprior03`` (with
+   ``w_prior`` 3e-4). ``--round2-from ROW``: round 2's
    pool is fitted from that row's seed-0 lifter instead of ``p100``'s (e.g. ``quarterreplay``).
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
@@ -98,6 +99,7 @@ TRAIN_ROWS = {
     "round2qrteacher": None,  # round2quarterreplay with the bone rotations held near the base's on pseudo samples
     "round2qrteacher01": None,  # the same with the teacher term at 0.01
     "noselround2quarterreplay": None,  # round2quarterreplay without selection: every observed frame of round 2's pool
+    "round2quarterreplayprior03": None,  # round2quarterreplay with the pose prior term (w_prior 3e-4)
     "round2": None,  # needs the p100 seed-0 lifter first (or --round2-from's)
     "round3": None,  # needs the round2 seed-0 lifter
 }
@@ -144,6 +146,7 @@ CUSTOM_ROWS = {
     "round2qrteacher": CustomRow(0.25, 512, 0.05),
     "round2qrteacher01": CustomRow(0.25, 512, 0.01),
     "noselround2quarterreplay": CustomRow(0.25, 512, selection=False),
+    "round2quarterreplayprior03": CustomRow(0.25, 512, prior=3e-4),
 }
 
 

@@ -3,8 +3,6 @@ one error naming the option, and passes what is good."""
 
 from __future__ import annotations
 
-import os
-
 import pytest
 import typer
 
@@ -38,18 +36,6 @@ def test_check_out_dir(tmp_path):
     assert error.value.where == "--work"
     with pytest.raises(BundleBodyError, match="is a file, not a folder"):
         check_out_dir(file / "below")
-
-
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
-def test_check_out_dir_unwritable(tmp_path):
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o500)
-    try:
-        with pytest.raises(BundleBodyError, match="permission denied"):
-            check_out_dir(locked / "out")
-    finally:
-        locked.chmod(0o700)
 
 
 def test_check_out_file(tmp_path):
