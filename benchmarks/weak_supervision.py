@@ -33,7 +33,9 @@ engine's own pseudo-labels?
    near the base lifter's on the pseudo-labelled samples, ``PseudoConfig.w_teacher`` 0.05; ``round2qrteacher01``: 0.01),
    ``noselround2quarterreplay`` (``round2quarterreplay`` on every observed frame), ``round2quarterreplayprior03`` (with
    ``w_prior`` 3e-4). ``--round2-from ROW``: round 2's
-   pool is fitted from that row's seed-0 lifter instead of ``p100``'s (e.g. ``quarterreplay``).
+   pool is fitted from that row's seed-0 lifter instead of ``p100``'s (e.g. ``quarterreplay``); ``--round3-from ROW``
+   the same for round 3 (default ``round2``), whose rows ``round3quarterreplay`` / ``round3quarterreplayprior03`` train
+   as ``round2quarterreplay`` / ``round2quarterreplayprior03`` do.
 4. **eval** -- each lifter (and the base) alone (``init``) and with bundle adjustment (``E_R+E_P+E_T``,
    ``h36m`` weights, weak perspective, the default prior), as ``bundlebody benchmark mocap --lifter``
    does, on: every HDM05 ``dg`` sequence (the pool's held-out domain: an actor not in the pool), the CMU
@@ -100,6 +102,8 @@ TRAIN_ROWS = {
     "round2qrteacher01": None,  # the same with the teacher term at 0.01
     "noselround2quarterreplay": None,  # round2quarterreplay without selection: every observed frame of round 2's pool
     "round2quarterreplayprior03": None,  # round2quarterreplay with the pose prior term (w_prior 3e-4)
+    "round3quarterreplay": None,  # round 3's labels (--round3-from's lifter) at 0.25, 512 mocap samples per step
+    "round3quarterreplayprior03": None,  # the same with w_prior 3e-4
     "round2": None,  # needs the p100 seed-0 lifter first (or --round2-from's)
     "round3": None,  # needs the round2 seed-0 lifter
 }
@@ -147,6 +151,8 @@ CUSTOM_ROWS = {
     "round2qrteacher01": CustomRow(0.25, 512, 0.01),
     "noselround2quarterreplay": CustomRow(0.25, 512, selection=False),
     "round2quarterreplayprior03": CustomRow(0.25, 512, prior=3e-4),
+    "round3quarterreplay": CustomRow(0.25, 512),
+    "round3quarterreplayprior03": CustomRow(0.25, 512, prior=3e-4),
 }
 
 
@@ -157,17 +163,17 @@ def row_round(row: str) -> int:
     return int(name[5]) if name.startswith(("round2", "round3")) else 1
 
 
-def round_source(work: Path, k: int, round2_from: str) -> str:
-    """The row whose seed-0 lifter fits round ``k``'s pool: ``round2_from`` (``--round2-from``, stamped into ``work``
-    with the round-2 pool; another one on the same folder is refused) for round 2, ``round2`` for round 3."""
-    if k == 3:
-        return "round2"
-    stamp = work / "pool_round2_from.txt"
-    if not stamp.exists():  # a round-2 pool made before the stamp came from p100
-        stamp.write_text(("p100" if (work / "pool_round2" / "dataset.json").exists() else round2_from) + "\n")
+def round_source(work: Path, k: int, source: str) -> str:
+    """The row whose seed-0 lifter fits round ``k``'s pool: ``source`` (``--round2-from`` / ``--round3-from``), stamped
+    into ``work`` with that round's pool; another one on the same folder is refused. (A pool made before the stamp
+    came from ``p100``'s lifter for round 2, ``round2``'s for round 3.)"""
+    stamp = work / f"pool_round{k}_from.txt"
+    if not stamp.exists():
+        before = "p100" if k == 2 else "round2"
+        stamp.write_text((before if (work / f"pool_round{k}" / "dataset.json").exists() else source) + "\n")
     kept = stamp.read_text().strip()
-    if kept != round2_from:
-        raise SystemExit(f"{work} holds a round-2 pool fitted from {kept}_s0; --round2-from {round2_from} needs another --work")
+    if kept != source:
+        raise SystemExit(f"{work} holds a round-{k} pool fitted from {kept}_s0; --round{k}-from {source} needs another --work")
     return kept
 
 
@@ -363,7 +369,7 @@ def stage_custom(work: Path, mocap: Path, row: str, seed: int, datasets: list[Pa
 
 
 def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets: list[Path], jobs: int, workers: int,
-                round2_from: str = "p100") -> None:
+                sources: dict[int, str] | None = None) -> None:
     """Fine-tune every ``(row, seed)`` of ``items`` not done yet, ``jobs`` at a time in the given order; the rows of
     relabelling round ``k`` (:func:`row_round`) after round ``k - 1``'s and a build of the pool fitted from
     :func:`round_source`'s seed-0 lifter."""
@@ -380,7 +386,7 @@ def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets:
         if not todo:
             continue
         if k > 1:
-            source = lifter_path(work, round_source(work, k, round2_from), 0)
+            source = lifter_path(work, round_source(work, k, (sources or {}).get(k, "p100" if k == 2 else "round2")), 0)
             if not source.exists():
                 raise SystemExit(f"round {k} is fitted from {source}: train that row (seed 0) first")
             build(work, work / f"pool_round{k}", workers, lifter=source)
@@ -546,6 +552,7 @@ def main() -> None:
     p.add_argument("--seeds", default="0,1,2", help="the first must be 0 (round 2 starts from a seed-0 lifter)")
     p.add_argument("--rows", default=",".join(TRAIN_ROWS), help="training rows: " + ", ".join(TRAIN_ROWS))
     p.add_argument("--round2-from", default="p100", help="the round-1 row whose seed-0 lifter fits round 2's pool (stamped into --work)")
+    p.add_argument("--round3-from", default="round2", help="the round-2 row whose seed-0 lifter fits round 3's pool (stamped into --work)")
     p.add_argument("--one-seed-rows", default="nosel,full,round3,half,quarter,round3half", help="rows trained with the first seed only (time)")
     p.add_argument("--real", type=Path, action="append", default=[], help="a dataset built from real clips (with --keep-rejected), added to the pool")
     p.add_argument("--jobs", type=int, default=2)
@@ -591,7 +598,8 @@ def main() -> None:
     one = set(a.one_seed_rows.split(","))
     datasets = [a.work / "pool", *a.real]
     items = [(r, s) for s in seeds for r in rows if s == seeds[0] or r not in one]  # every row's first seed first
-    stage_train(a.work, a.mocap, items, datasets, a.jobs, a.workers, a.round2_from)
+    sources = {2: a.round2_from, 3: a.round3_from}
+    stage_train(a.work, a.mocap, items, datasets, a.jobs, a.workers, sources)
     if a.stop_after == "train":
         return
     results = stage_eval(a.work, a.mocap, a.jobs)
@@ -602,7 +610,7 @@ def main() -> None:
     pools = {"round 1 (base lifter's fits)": a.work / "pool"}
     for k in (2, 3):
         if (a.work / f"pool_round{k}" / "dataset.json").exists():
-            pools[f"round {k} ({round_source(a.work, k, a.round2_from)}_s0's fits)"] = a.work / f"pool_round{k}"
+            pools[f"round {k} ({round_source(a.work, k, sources[k])}_s0's fits)"] = a.work / f"pool_round{k}"
     for name, pool in pools.items():
         if name in quality:
             continue

@@ -16,6 +16,7 @@ from bundlebody.errors import BundleBodyError
 
 
 def fail(error: Exception) -> None:
+    """Print ``error: <message>`` on one line to stderr and exit with status 2 (every command's bad-input exit)."""
     typer.echo(f"error: {error}", err=True)
     raise typer.Exit(code=2)
 
@@ -60,6 +61,7 @@ def load_body(quiet: bool = False):
 
 
 def default_prior(body, quiet: bool):
+    """The shipped CMU pose prior, or None (E_J off) with a warning when it cannot be read."""
     try:
         from bundlebody.prior.files import load_pose_prior
     except ImportError:
