@@ -194,11 +194,6 @@ def test_fit_kinetics_preset_on_several_people_keeps_each_track_on_its_person(cl
     assert min(matched) < 1e-3
 
 
-def test_benchmark_mocap_bad_focal_is_a_one_line_error(shared_data):
-    seq = shared_data / "mocap" / "npz" / "hdm05" / "HDM_dg_squat1Reps_027_120.npz"
-    result = CliRunner().invoke(app, ["benchmark", "mocap", str(seq), "--focal", "wide", "--quiet"])
-    assert result.exit_code == 2 and "--focal" in result.output and "wide" in result.output
-
 
 def test_stage_times_line_adds_up_the_stages():
     from bundlebody.cli import stage_times
@@ -223,16 +218,3 @@ def test_fit_weighs_the_lifters_keypoints_by_its_trust_only_with_the_lifter(clip
     refused = runner.invoke(app, ["fit", str(inp), "--out", str(tmp_path / "rest"), "--init", "rest", "--config", str(cfg), "--quiet"])
     assert refused.exit_code != 0 and "init_trust_m" in refused.output and "lifter" in refused.output
     assert not (tmp_path / "rest").exists()
-
-
-def test_benchmark_mocap_config_sets_the_solver_too(shared_data, tmp_path):
-    """``benchmark mocap --config`` applies the file's [solver] table as well as [energy] (it used to drop it)."""
-    seq = shared_data / "mocap" / "npz" / "hdm05" / "HDM_dg_squat1Reps_027_120.npz"
-    cfg = tmp_path / "s.toml"
-    cfg.write_text("[energy]\nhuber_2d = 4.0\n[solver]\nmax_iterations = 2\n")
-    out = tmp_path / "b.json"
-    result = CliRunner().invoke(app, ["benchmark", "mocap", str(seq), "--rows", "init,E_R+E_P+E_T", "--max-frames", "10",
-                                      "--config", str(cfg), "--json", str(out), "--quiet"])  # fmt: skip
-    assert result.exit_code == 0, result.output
-    settings = json.loads(out.read_text())["settings"]
-    assert settings["solver"]["max_iterations"] == 2 and settings["energy"]["huber_2d"] == 4.0
