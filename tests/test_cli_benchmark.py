@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from bundlebody.cli import app
@@ -26,3 +27,10 @@ def test_benchmark_mocap_config_sets_the_solver_too(shared_data, tmp_path):
     assert result.exit_code == 0, result.output
     settings = json.loads(out.read_text())["settings"]
     assert settings["solver"]["max_iterations"] == 2 and settings["energy"]["huber_2d"] == 4.0
+
+
+@pytest.mark.parametrize("frames", ["0", "-5"])
+def test_benchmark_mocap_max_frames_must_be_positive(shared_data, frames):
+    seq = shared_data / "mocap" / "npz" / "hdm05" / "HDM_dg_squat1Reps_027_120.npz"
+    result = CliRunner().invoke(app, ["benchmark", "mocap", str(seq), "--max-frames", frames, "--quiet"])
+    assert result.exit_code == 2 and "--max-frames" in result.output and "positive" in result.output

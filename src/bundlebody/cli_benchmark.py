@@ -50,6 +50,8 @@ def _benchmark_mocap(paths, observation, fps, seed, json_out, rows, preset_name,
     from bundlebody.experiments.mocap_benchmark import IMAGE_SIZE, ROWS, average_rows, expand_paths, format_table, run_benchmark
     from bundlebody.io.atomic import atomic_write_json
 
+    if max_frames is not None and max_frames < 1:
+        raise BundleBodyError(f"must be a positive number of frames, got {max_frames}", where="--max-frames")
     if observation not in ("gt", "detector"):
         raise BundleBodyError(f"observation must be gt or detector, got {observation!r}", where="--observation")
     chosen = [r.strip() for r in rows.split(",") if r.strip()]

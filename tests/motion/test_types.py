@@ -209,6 +209,21 @@ def test_resample_refuses_a_rate_that_is_not_positive_and_finite(fps):
         _motion().resample(fps)
 
 
+def test_resample_refuses_a_rate_whose_frames_would_not_fit_in_memory(monkeypatch):
+    """A hostile rate (``--fps 1e9``) is refused with the frame count before anything is allocated; the bound is
+    on bytes, so the same motion resamples fine under it."""
+    import bundlebody.motion.types as types
+
+    with pytest.raises(BundleBodyError, match=r"toy: resampling 10 frames at 30 fps to 1e\+09 fps makes 300,000,001 frames"):
+        _motion().resample(1e9)
+    m = _motion()
+    monkeypatch.setattr(types, "MAX_RESAMPLE_BYTES", 4 * m.joints[0].nbytes * 19)  # 19 frames at 60 fps fit, not 20
+    assert m.resample(60.0).num_frames == 19
+    monkeypatch.setattr(types, "MAX_RESAMPLE_BYTES", 4 * m.joints[0].nbytes * 18)
+    with pytest.raises(BundleBodyError, match="makes 19 frames"):
+        m.resample(60.0)
+
+
 def test_resample_interpolates_std17_and_slerps_rotations_between_the_nearest_frames():
     F = 9
     std = _std17(F, fps_speed=0.01)

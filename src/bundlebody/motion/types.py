@@ -32,6 +32,10 @@ Y_UP_TO_Z_UP.setflags(write=False)
 GLITCH_SPEED_MPS = 20.0
 """A std17 joint moving faster than this between two frames marks both frames as glitches (corpus rule)."""
 
+MAX_RESAMPLE_BYTES = 2 * 2**30
+"""The most memory :meth:`Motion.resample` may allocate (its outputs and temporaries); a rate that would need more
+(a hostile ``--fps 1e9``) is refused before anything is allocated."""
+
 
 def y_up_to_z_up(points: np.ndarray) -> np.ndarray:
     """``(..., 3)`` Y-up points or vectors -> the same in the Z-up world: ``(x, y, z) -> (x, -z, y)``."""
@@ -291,9 +295,14 @@ class Motion:
         ratio = self.fps / fps  # input frames per output frame
         F = self.num_frames
         n_out = int(np.floor((F - 1) / ratio + 1e-9)) + 1
+        g = np.flatnonzero(self.glitch_mask)
+        per_frame = sum(0 if a is None else a[0].nbytes for a in (self.joints, self.std17, self.local_rotations))
+        needed = n_out * (4 * per_frame + 16 * g.size)  # the outputs, interpolation temporaries, the glitch distances
+        if needed > MAX_RESAMPLE_BYTES:
+            raise BundleBodyError(f"resampling {F} frames at {self.fps:g} fps to {fps:g} fps makes {n_out:,} frames "
+                                  f"(~{needed / 2**30:.0f} GiB, over {MAX_RESAMPLE_BYTES / 2**30:.0f} GiB)", where=self.name or None)  # fmt: skip
         pos = np.arange(n_out) * ratio  # fractional input frame of each output frame
         window = max(ratio, 1.0)
-        g = np.flatnonzero(self.glitch_mask)
         mask = np.zeros(n_out, dtype=bool)
         if g.size:
             mask = np.any(np.abs(pos[:, None] - g[None, :]) < window - 1e-9, axis=1)
