@@ -189,6 +189,13 @@ def main() -> None:
         rows = json.loads(args.from_json.read_text())["rows"]
         summarise([r for r in rows if r["set"] == "calibration"], [r for r in rows if r["set"] == "validation"], args.json, 0.0)
         return
+    if args.config is not None:
+        from bundlebody.errors import BundleBodyError
+
+        try:
+            fit_settings("h36m", None, args.config)  # checked before the body model loads and any clip is fitted
+        except BundleBodyError as error:
+            sys.exit(f"--config: {error}")
     torch.set_num_threads(1)
     if not MOCAP.exists():
         sys.exit(f"needs the shared mocap data at {MOCAP}")

@@ -52,6 +52,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -163,15 +164,22 @@ def row_round(row: str) -> int:
     return int(name[5]) if name.startswith(("round2", "round3")) else 1
 
 
+ROUND_SOURCES = {2: "p100", 3: "round2"}
+"""The row whose seed-0 lifter fits each relabelling round's pool unless ``--round2-from`` / ``--round3-from`` say
+otherwise (and what a pool made before the source was stamped came from)."""
+
+
 def round_source(work: Path, k: int, source: str) -> str:
-    """The row whose seed-0 lifter fits round ``k``'s pool: ``source`` (``--round2-from`` / ``--round3-from``), stamped
-    into ``work`` with that round's pool; another one on the same folder is refused. (A pool made before the stamp
-    came from ``p100``'s lifter for round 2, ``round2``'s for round 3.)"""
+    """``source``, the row whose seed-0 lifter fits round ``k``'s pool (``--round2-from`` / ``--round3-from``),
+    checked against the one ``work``'s round-``k`` pool was fitted from (its stamp; :data:`ROUND_SOURCES` for a pool
+    made before stamps): another one on the same folder is refused."""
     stamp = work / f"pool_round{k}_from.txt"
-    if not stamp.exists():
-        before = "p100" if k == 2 else "round2"
-        stamp.write_text((before if (work / f"pool_round{k}" / "dataset.json").exists() else source) + "\n")
-    kept = stamp.read_text().strip()
+    if stamp.exists():
+        kept = stamp.read_text().strip()
+    elif (work / f"pool_round{k}" / "dataset.json").exists():
+        kept = ROUND_SOURCES[k]
+    else:
+        return source
     if kept != source:
         raise SystemExit(f"{work} holds a round-{k} pool fitted from {kept}_s0; --round{k}-from {source} needs another --work")
     return kept
@@ -386,9 +394,11 @@ def stage_train(work: Path, mocap: Path, items: list[tuple[str, int]], datasets:
         if not todo:
             continue
         if k > 1:
-            source = lifter_path(work, round_source(work, k, (sources or {}).get(k, "p100" if k == 2 else "round2")), 0)
+            row = round_source(work, k, (sources or ROUND_SOURCES)[k])
+            source = lifter_path(work, row, 0)
             if not source.exists():
                 raise SystemExit(f"round {k} is fitted from {source}: train that row (seed 0) first")
+            (work / f"pool_round{k}_from.txt").write_text(row + "\n")  # stamped once the source is known to exist
             build(work, work / f"pool_round{k}", workers, lifter=source)
         with ThreadPoolExecutor(jobs) as ex:
             list(ex.map(one, todo))
@@ -551,8 +561,8 @@ def main() -> None:
     p.add_argument("--mocap", type=Path, default=SHARED / "mocap")
     p.add_argument("--seeds", default="0,1,2", help="the first must be 0 (round 2 starts from a seed-0 lifter)")
     p.add_argument("--rows", default=",".join(TRAIN_ROWS), help="training rows: " + ", ".join(TRAIN_ROWS))
-    p.add_argument("--round2-from", default="p100", help="the round-1 row whose seed-0 lifter fits round 2's pool (stamped into --work)")
-    p.add_argument("--round3-from", default="round2", help="the round-2 row whose seed-0 lifter fits round 3's pool (stamped into --work)")
+    p.add_argument("--round2-from", default=ROUND_SOURCES[2], help="the round-1 row whose seed-0 lifter fits round 2's pool (stamped into --work)")
+    p.add_argument("--round3-from", default=ROUND_SOURCES[3], help="the round-2 row whose seed-0 lifter fits round 3's pool (stamped into --work)")
     p.add_argument("--one-seed-rows", default="nosel,full,round3,half,quarter,round3half", help="rows trained with the first seed only (time)")
     p.add_argument("--real", type=Path, action="append", default=[], help="a dataset built from real clips (with --keep-rejected), added to the pool")
     p.add_argument("--jobs", type=int, default=2)
@@ -583,8 +593,8 @@ def main() -> None:
         raise SystemExit(f"--pool-wrong-person must be in [0, 1], got {a.pool_wrong_person:g}")
     fps = pool_setting(a.work, "fps", a.pool_fps, FPS)
     wrong_person = pool_setting(a.work, "wrong_person", a.pool_wrong_person, 0.0)
-    if a.pool_enorm_threshold < 0:
-        raise SystemExit(f"--pool-enorm-threshold must be >= 0 (0: the default), got {a.pool_enorm_threshold:g}")
+    if not (math.isfinite(a.pool_enorm_threshold) and a.pool_enorm_threshold >= 0):
+        raise SystemExit(f"--pool-enorm-threshold must be a finite number >= 0 (0: the default), got {a.pool_enorm_threshold:g}")
     pool_setting(a.work, "enorm_threshold", a.pool_enorm_threshold, 0.0, made="pool/dataset.json")
     pool_config(a.work, a.pool_config)
     stage_pool(a.work, a.mocap, a.jobs, fps, wrong_person)
@@ -607,16 +617,17 @@ def main() -> None:
     seconds = {p.stem: float(p.read_text()) for p in (a.work / "lifters").glob("*.seconds")}
     quality_file = a.work / "label_quality.json"
     quality = json.loads(quality_file.read_text()) if quality_file.exists() else {}
-    pools = {"round 1 (base lifter's fits)": a.work / "pool"}
-    for k in (2, 3):
-        if (a.work / f"pool_round{k}" / "dataset.json").exists():
-            pools[f"round {k} ({round_source(a.work, k, sources[k])}_s0's fits)"] = a.work / f"pool_round{k}"
-    for name, pool in pools.items():
-        if name in quality:
+    for k in (1, 2, 3):
+        pool = a.work / ("pool" if k == 1 else f"pool_round{k}")
+        source = "base lifter" if k == 1 else f"{round_source(a.work, k, sources[k])}_s0"
+        name = f"round {k} ({source}'s fits)"
+        if name in quality or not (pool / "dataset.json").exists():
             continue
         log(f"label quality of {name} on the pool (truth known)")
         chosen: dict[str, str | None] = {"base lifter": None}
-        if pool == a.work / "pool":
+        if k > 1:  # the lifter these fits started from: what bundle adjustment added in this round
+            chosen[source] = str(lifter_path(a.work, source.removesuffix("_s0"), 0))
+        else:
             for row in ("p100", "oracle"):
                 if lifter_path(a.work, row, 0).exists():
                     chosen[f"{row}_s0"] = str(lifter_path(a.work, row, 0))
