@@ -22,7 +22,12 @@ With ``--focal PX`` the detections are the perspective image of the body (``bund
 about the frame's centre; 450 px frame, the body ~2.25 m away at 450 px) and both solvers fit with that
 perspective camera, as ``bundlebody fit VIDEO`` does by default.
 
-    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--focal PX] [--solve-baseline] [--json out.json]
+The solvers keep freed memory in the process (``bundlebody.solve.allocator``); ``--default-allocator`` leaves
+glibc's malloc as it is. That setting is process-wide and one-way, so its baseline is a separate run: alternate
+the two, e.g. ``for i in 1 2 3; do python benchmarks/solver_speed.py --frames 250 --lbfgs-max-frames 0;
+python benchmarks/solver_speed.py --frames 250 --lbfgs-max-frames 0 --default-allocator; done``.
+
+    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--focal PX] [--solve-baseline] [--default-allocator] [--json out.json]
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ from bundlebody.eval.synthetic import make_clip  # noqa: E402
 from bundlebody.motion.npz import read_npz  # noqa: E402
 from bundlebody.motion.retarget import retarget  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
+from bundlebody.solve import allocator  # noqa: E402
 from bundlebody.solve.lbfgs import solve_lbfgs  # noqa: E402
 from bundlebody.solve.blocks import damped, solve_arrow  # noqa: E402
 from bundlebody.solve.lm import linearise, solve_lm  # noqa: E402
@@ -178,8 +184,13 @@ def main() -> None:
     parser.add_argument("--robust", action="store_true", help="the in-the-wild energy with three detections per frame")
     parser.add_argument("--focal", type=float, default=None, help="perspective camera of this focal length, px (default: weak perspective)")
     parser.add_argument("--solve-baseline", action="store_true", help="also time one block solve against the torch recursion it replaced")
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave glibc's malloc thresholds as they are (the solvers keep freed memory otherwise: "
+                             "bundlebody.solve.allocator); process-wide, so compare against a separate run")  # fmt: skip
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
+    if args.default_allocator:
+        os.environ[allocator.ENV] = "0"
     torch.set_num_threads(1)
     body = AnnyBody()
     prior = load_pose_prior("cmu")
@@ -197,6 +208,7 @@ def main() -> None:
             "lm_rejected": lm_report.rejected, "lm_stop": lm_report.stop_reason,
             "lm_peak_rss_mb": lm_mem / 2**20, "initial_energy": lm_report.initial_energy,
             "lm_breakdown_ms_per_frame": {k: 1000 * v / T for k, v in lm_report.timing_breakdown().items()},
+            "freed_memory_kept": allocator.keep_freed_memory(),
         }  # fmt: skip
         if args.solve_baseline:
             row.update(solve_baseline(problem))

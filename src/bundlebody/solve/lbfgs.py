@@ -15,6 +15,7 @@ import scipy.optimize
 import torch
 
 from bundlebody.config import SolverConfig
+from bundlebody.solve.allocator import keep_freed_memory
 from bundlebody.solve.levenberg_marquardt import IterationRecord, SolveReport
 from bundlebody.solve.problem import BodyParams, Problem, energy
 
@@ -30,6 +31,7 @@ def solve_lbfgs(
     paper's HMR camera was, so that all unknowns are of order one.
     """
     torch.set_num_threads(config.threads)
+    keep_freed_memory()
     t_start = time.perf_counter()
     p0 = (start or problem.init).to(torch.float64)
     T, B = p0.pose.shape[:2]

@@ -22,6 +22,7 @@ from typing import Any, Callable, Protocol
 import torch
 
 from bundlebody.config import SolverConfig
+from bundlebody.solve.allocator import keep_freed_memory
 from bundlebody.solve.blocks import ArrowSystem, damped, damping_diagonal, solve_arrow
 
 
@@ -106,6 +107,7 @@ def levenberg_marquardt(
     gains less than ``config.exact_switch`` (False: ``"exact"`` throughout; a plain sum of squares has one
     curvature). ``progress`` is called with each iteration's record.
     """
+    keep_freed_memory()
     t_start = time.perf_counter()
     x = start
     report = SolveReport(solver="lm")
