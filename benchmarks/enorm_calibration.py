@@ -48,7 +48,7 @@ from bundlebody.config import fit_settings  # noqa: E402
 from bundlebody.eval import metrics  # noqa: E402
 from bundlebody.experiments.mocap_benchmark import STD17_HIPS, make_benchmark_clip  # noqa: E402
 from bundlebody.fit_video import inlier_frames  # noqa: E402
-from bundlebody.fitting import fit_keypoints, initial_trust  # noqa: E402
+from bundlebody.fitting import fit_keypoints, initialise_with_trust  # noqa: E402
 from bundlebody.init.lifter import LifterInitialiser  # noqa: E402
 from bundlebody.prior.files import load_pose_prior  # noqa: E402
 
@@ -102,8 +102,7 @@ def run_set(body, prior, paths: list[Path], frames: int, seed: int, label: str, 
             t0 = time.perf_counter()
             obs = corrupt(clip.observations, other, kind, rng)
             keypoints = torch.from_numpy(obs)
-            start = initialise(body, keypoints)
-            trust = initial_trust(initialise, body, keypoints, start, weights)
+            start, trust = initialise_with_trust(initialise, body, keypoints, weights)
             fit = fit_keypoints(body, keypoints, clip.image_size, weights, "lm", solver_config, init=start, prior=prior, preset="h36m",
                                 init_weights=trust)  # fmt: skip
             errors = frame_errors(body, fit.params, clip)

@@ -90,3 +90,34 @@ def test_a_frame_without_a_positive_camera_scale_takes_its_nearest_good_frames_c
     assert positive_camera_scale(good) is good
     with pytest.raises(BundleBodyError, match="no frame with a positive camera scale"):
         positive_camera_scale(BodyParams(good.shape, pose, -camera[[0, 0, 0]]))
+
+
+def test_initialise_with_trust_weighs_the_lifters_keypoints_only_when_asked(anny64):
+    import dataclasses
+
+    from bundlebody.body.rig import rig_keypoints
+    from bundlebody.config import PRESETS
+    from bundlebody.fitting import initialise_with_trust
+    from bundlebody.init.lifter import LifterInitialiser, keypoint_trust, load_lifter
+
+    rig = anny64.keypoint_rig(torch.zeros(anny64.shape_dim, dtype=torch.float64), "coco17", shape_derivatives=False).to(torch.float64)
+    pose = 0.2 * torch.randn(4, len(anny64.optimised_bones), 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    X = rig_keypoints(rig, pose)
+    keypoints = torch.cat([300.0 * X[..., :2] + 250.0, torch.ones(4, 17, 1, dtype=torch.float64)], -1)
+    lifter = LifterInitialiser()
+    off = PRESETS["h36m"]
+    assert off.init_trust_m is None
+    init, trust = initialise_with_trust(lifter, anny64, keypoints, off)
+    assert trust is None
+    torch.testing.assert_close(init.pose, lifter(anny64, keypoints).pose)
+    on = dataclasses.replace(off, init_trust_m=0.03)
+    init_on, trust_on = initialise_with_trust(lifter, anny64, keypoints, on)
+    torch.testing.assert_close(init_on.pose, init.pose)
+    assert trust_on.shape == (4, 17) and bool(((trust_on > 0) & (trust_on <= 1)).all())
+    posed_rig = anny64.keypoint_rig(init.shape.to(torch.float64), "coco17", shape_derivatives=False).to(torch.float64)
+    expected = keypoint_trust(load_lifter(None).flip_disagreement(keypoints, posed_rig), 0.03)
+    torch.testing.assert_close(trust_on, expected)
+    assert not torch.allclose(trust_on, torch.ones_like(trust_on))  # the lifter does doubt some keypoints
+    with pytest.raises(BundleBodyError, match="lifter's initialisation") as error:
+        initialise_with_trust(rest_initialisation, anny64, keypoints, on)
+    assert error.value.where == "init_trust_m"

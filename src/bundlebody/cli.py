@@ -221,7 +221,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     from tqdm import tqdm
 
     from bundlebody.config import fit_settings
-    from bundlebody.fitting import fit_keypoints, initial_trust
+    from bundlebody.fitting import fit_keypoints, initialise_with_trust
     from bundlebody.io.fits import write_fit
     from bundlebody.io.keypoints import read_keypoints
 
@@ -237,9 +237,7 @@ def _fit(input, out, solver, preset_name, terms, init, max_iters, config, prior_
     focal_px = focal_option(focal, image_size)
     body = load_body(quiet)
     prior = prior_option(prior_path, body, quiet)
-    initialise = initialiser(init, lifter)
-    start = initialise(body, keypoints)
-    trust = initial_trust(initialise, body, keypoints, start, weights)
+    start, trust = initialise_with_trust(initialiser(init, lifter), body, keypoints, weights)
     bar = None if quiet else tqdm(total=solver_config.max_iterations, desc=f"{solver} iterations", unit="it", leave=False)
 
     def progress(record) -> None:

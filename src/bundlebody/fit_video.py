@@ -32,7 +32,7 @@ from bundlebody.camera import resolve_focal
 from bundlebody.config import EnergyWeights, SolverConfig
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.errors import BundleBodyError
-from bundlebody.fitting import Fit, fit_keypoints, initial_trust
+from bundlebody.fitting import Fit, fit_keypoints, initialise_with_trust
 from bundlebody.io.atomic import atomic_write_json
 from bundlebody.io.keypoints import KeypointSequence
 from bundlebody.video.track import Track
@@ -134,10 +134,9 @@ def fit_people(
         observed = track.indices[span] >= 0
         keypoints = torch.from_numpy(track_keypoints(sequence, track)[span]).to(torch.float64)
         try:
-            init = initialise(body, keypoints)
+            init, trust = initialise_with_trust(initialise, body, keypoints, weights)
         except BundleBodyError as error:  # name the person and the input, not just "keypoints"
             raise BundleBodyError(f"track {number} (frames {track.first}-{track.last}): {error}", where=sequence.source or None) from None
-        trust = initial_trust(initialise, body, keypoints, init, weights)
         candidates = others = other_frames = None
         if sequence.max_people > 1 and weights.robust:
             offered = candidate_detections(sequence, tracks, number)[span]

@@ -131,18 +131,22 @@ def _fill_missing_cameras(camera: torch.Tensor, seen: torch.Tensor) -> torch.Ten
     return camera[nearest_valid_frames(seen)].clone()
 
 
-def initial_trust(initialise, body: BodyModel, keypoints: torch.Tensor, init: BodyParams, weights: EnergyWeights) -> torch.Tensor | None:
-    """``(T, 17)`` E_I's weight of each keypoint of ``init`` (what ``initialise`` gave for ``keypoints``) under
-    ``weights.init_trust_m``; None when that is off. Only the lifter's initialiser
-    (:class:`bundlebody.init.lifter.LifterInitialiser`) can say how sure it is; any other raises naming the
-    setting."""
+def initialise_with_trust(
+    initialise, body: BodyModel, keypoints: torch.Tensor, weights: EnergyWeights
+) -> tuple[BodyParams, torch.Tensor | None]:
+    """``initialise(body, keypoints)`` for one clip (``keypoints (T, 17, 3)`` image px), and E_I's weight of each of
+    its keypoints ``(T, 17)`` under ``weights.init_trust_m`` (None when that is off): the ``init`` and
+    ``init_weights`` of :func:`fit_keypoints`. Only the lifter's initialiser
+    (:class:`bundlebody.init.lifter.LifterInitialiser`) can say how sure it is; with any other and the setting on,
+    raises naming the setting."""
+    init = initialise(body, keypoints)
     if weights.init_trust_m is None:
-        return None
+        return init, None
     trust = getattr(initialise, "trust", None)
     if trust is None:
         raise BundleBodyError("weighs E_I by the lifter's own doubt, so it needs the lifter's initialisation (--init lifter)",
                               where="init_trust_m")  # fmt: skip
-    return trust(body, keypoints, init, weights.init_trust_m)
+    return init, trust(body, keypoints, init, weights.init_trust_m)
 
 
 def fit_keypoints(

@@ -32,7 +32,7 @@ from bundlebody.config import PRESETS, EnergyWeights, SolverConfig
 from bundlebody.energy.gmm import GaussianMixture
 from bundlebody.eval import metrics
 from bundlebody.eval.observations import DetectorNoise, detector_observations, gt_observations
-from bundlebody.fitting import fit_keypoints, initial_trust
+from bundlebody.fitting import fit_keypoints, initialise_with_trust
 from bundlebody.motion.conventions import convention_for, source_of
 from bundlebody.motion.npz import read_npz
 from bundlebody.motion.retarget import camera_targets, retarget
@@ -219,8 +219,7 @@ def run_rows(
     ``weights.init_trust_m`` set, ``initialise`` must be a :class:`bundlebody.init.lifter.LifterInitialiser`."""
     keypoints = torch.from_numpy(clip.observations)
     t0 = time.perf_counter()
-    init = initialise(body, keypoints)
-    trust = initial_trust(initialise, body, keypoints, init, weights)
+    init, trust = initialise_with_trust(initialise, body, keypoints, weights)
     init_seconds = time.perf_counter() - t0
     out, curves = {}, {}
     for row in rows:

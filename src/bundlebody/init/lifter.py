@@ -412,7 +412,7 @@ class LifterInitialiser:
     """The lifter as a clip's initialiser: ``initialise(body, keypoints (T, 17, 3)) -> BodyParams``
     (:func:`lifter_initialisation`), and ``initialise.trust(body, keypoints, init, scale_m) -> (T, 17)``: E_I's
     weight of each keypoint of ``init`` from the lifter's flip disagreement (:func:`keypoint_trust`, posed at
-    ``init``'s shape), read by :func:`bundlebody.fitting.initial_trust`. ``path``: the weights (None: shipped)."""
+    ``init``'s shape), read by :func:`bundlebody.fitting.initialise_with_trust`. ``path``: the weights (None: shipped)."""
 
     path: str | Path | None = None
 
