@@ -36,6 +36,8 @@ def _error(path) -> str:
         ("[solver]\nthreads = 0\n", ["threads"]),
         ("[solver]\nrelative_tolerance = nan\n", ["relative_tolerance", "nan"]),
         ("[solver]\ninitial_damping = -1e-3\n", ["initial_damping"]),
+        ("[solver]\nexact_curvature_floor = 1.5\n", ["exact_curvature_floor", "from 0 to 1", "1.5"]),
+        ("[solver]\nexact_curvature_floor = -0.1\n", ["exact_curvature_floor", "-0.1"]),
         ("[energy]\nlambda_R = nan\n", ["[energy]", "lambda_R", "nan"]),
         ("[energy]\nlambda_J = inf\n", ["lambda_J", "inf"]),
         ("[energy]\nlambda_1 = -5\n", ["lambda_1", "-5"]),

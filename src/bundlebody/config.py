@@ -180,6 +180,10 @@ class SolverConfig:
         isotropic_damping: weight of the damping's isotropic part (see ``solve.blocks.damping_diagonal``).
         exact_switch: switch Huber curvature from IRLS weights to exact once a step gains less than
             this fraction of the energy.
+        exact_curvature_floor: after that switch a robust row's curvature is ``max(rho''(r), floor * rho'(r) / r)``,
+            at most 1: 0 is the exact curvature, which drops every row in Huber's linear region from the model and
+            took 4 rejected steps in a row to damp after the switch; 1 keeps the IRLS weights throughout. Only the
+            path changes: the gradient is exact either way, so the fixed point is the energy's minimum.
         threads: torch threads for one clip (1: parallelism comes from running clips side by side).
     """
 
@@ -190,6 +194,7 @@ class SolverConfig:
     min_diagonal: float = 1e-6
     isotropic_damping: float = 0.1
     exact_switch: float = 1e-3
+    exact_curvature_floor: float = 0.3
     threads: int = 1
 
     def __post_init__(self) -> None:
@@ -201,6 +206,8 @@ class SolverConfig:
                     raise BundleBodyError(f"must be an integer from 1 to {most:,}, got {_shown(value)}", where=f.name)
             elif not _finite(value) or value < 0:
                 raise BundleBodyError(f"must be a finite non-negative number, got {_shown(value)}", where=f.name)
+            elif f.name == "exact_curvature_floor" and value > 1:
+                raise BundleBodyError(f"must be a number from 0 to 1, got {_shown(value)}", where=f.name)
 
 
 def preset(name: str) -> EnergyWeights:

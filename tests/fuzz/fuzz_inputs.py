@@ -203,7 +203,7 @@ def openpose_names(rng: random.Random, count: int) -> list[str]:
 
 _ENERGY_KEYS = ["lambda_R", "lambda_I", "lambda_J", "tau_R", "huber_2d", "reprojection", "use_prior", "hinge_px",
                 "reference_image_size", "camera_translation_cap", "lambda_bogus"]  # fmt: skip
-_SOLVER_KEYS = ["max_iterations", "relative_tolerance", "threads", "initial_damping", "exact_switch", "max_iters"]
+_SOLVER_KEYS = ["max_iterations", "relative_tolerance", "threads", "initial_damping", "exact_switch", "exact_curvature_floor", "max_iters"]
 _TOML_VALUES = ["1", "0", "-1", "0.5", "1e300", "nan", "inf", "-inf", '"many"', '"hinge"', '"huber"', "true", "false",
                 "[1, 2]", "{a = 1}", "1979-05-27", "9223372036854775807", "-9223372036854775808", "1_000", "0x10",
                 '"""x"""', "3.0", "100"]  # fmt: skip

@@ -344,6 +344,22 @@ def test_lm_and_lbfgs_reach_the_same_minimum(anny32, prior) -> None:
     assert r_lm.evaluations < r_bf.evaluations
 
 
+@pytest.mark.parametrize("floor", [0.0, 1.0])
+def test_the_curvature_floor_changes_the_path_not_the_minimum(anny32, prior, floor: float) -> None:
+    """``SolverConfig.exact_curvature_floor`` (the default 0.3 against exact curvature and IRLS throughout) on a
+    clip with many rows in Huber's linear region: the same minimum to 1e-6 of the energy."""
+    clip = _clip(anny32, 4)
+    problem = _problem(anny32, clip, replace(PRESETS["h36m"], huber_2d=1.0, huber_3d=0.005), prior)
+    start = _perturb(problem.init, seed=3)
+    tight = SolverConfig(max_iterations=200, relative_tolerance=1e-12)
+    assert tight.exact_curvature_floor == 0.3
+    _, default = lm.solve_lm(problem, start, tight)
+    _, other = lm.solve_lm(problem, start, replace(tight, exact_curvature_floor=floor))
+    assert {r.curvature for r in default.iterations} == {"irls", "exact"}  # the switch happened
+    assert [r.energy for r in default.iterations] != [r.energy for r in other.iterations]  # another path
+    assert default.final_energy == pytest.approx(other.final_energy, rel=1e-6)
+
+
 # ------------------------------------------------------------------------------------------ robustness
 
 

@@ -68,6 +68,24 @@ def test_a_blocks_derivative_is_the_gradient_of_its_penalties_and_capped_rows_ha
         Block("pixels", rows, weight, rho)
 
 
+def test_the_exact_curvatures_floor_is_a_share_of_the_irls_weight_where_it_is_larger() -> None:
+    """Huber delta 2: quadratic rows keep curvature 1, linear rows get ``floor * 2 / |r|`` instead of 0, rows
+    in a hinge's dead zone stay 0 (no IRLS weight there either), capped rows stay 0; the derivative is unchanged."""
+    rows = t([[0.5, -1.5, 4.0, -8.0]])
+    weight = t([[1.0, 2.0, 1.0, 0.5]])
+    d0, c0 = Block("image", rows, weight, Robust(2.0)).derivatives("exact")
+    d, c = Block("image", rows, weight, Robust(2.0)).derivatives("exact", floor=0.3)
+    torch.testing.assert_close(d, d0)
+    torch.testing.assert_close(c0, t([[1.0, 2.0, 0.0, 0.0]]))
+    torch.testing.assert_close(c, t([[1.0, 2.0, 0.3 * 2 / 4, 0.5 * 0.3 * 2 / 8]]))
+    _, irls = Block("image", rows, weight, Robust(2.0)).derivatives("irls", floor=0.3)  # the floor is only the exact's
+    torch.testing.assert_close(irls, t([[1.0, 2.0, 0.5, 0.5 * 0.25]]))
+    _, hinge = Block("image", t([[3.0, 6.0, 12.0]]), t(1.0), Robust(2.0, dead=5.0)).derivatives("exact", floor=0.3)
+    torch.testing.assert_close(hinge, t([[0.0, 1.0, 0.3 * 2 / 12]]))
+    capped = Block("image", rows, weight, Robust(2.0), t([0.1, 10.0, 10.0, 1.0])).derivatives("exact", floor=0.3)[1]
+    torch.testing.assert_close(capped, t([[0.0, 2.0, 0.3 * 2 / 4, 0.0]]))
+
+
 def _pairs(points: torch.Tensor, space: str, weight: float, rho: Robust) -> torch.Tensor:
     T = points.shape[0]
     block = Block(space, (points[1:] - points[:-1]).reshape(T - 1, points[0].numel()), t(1.0), rho)

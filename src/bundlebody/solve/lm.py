@@ -2,7 +2,7 @@
 
 Per iteration (the loop is ``solve.levenberg_marquardt``'s, shared with retargeting): one linearisation from
 the fast keypoint path's analytic Jacobians (batched over frames), Huber curvature from IRLS weights until
-steps stop paying (then exact curvature), the damped normal equations assembled per frame and per
+steps stop paying (then exact curvature, floored at a share of the IRLS weight), the damped normal equations assembled per frame and per
 neighbouring pair, one O(T) block-tridiagonal solve with a Schur complement on the shape, and steps accepted
 only when the true energy decreases (Nielsen's damping rule). The gradient is always exact, so the fixed
 point is the energy's true minimum. Rotation vectors are kept within one turn (``canonical_chart``).
@@ -209,9 +209,10 @@ class Accumulator:
 
 
 def linearise(
-    problem: Problem, params: BodyParams, curvature: str = "irls", current: EnergyBreakdown | None = None
+    problem: Problem, params: BodyParams, curvature: str = "irls", current: EnergyBreakdown | None = None, floor: float = 0.0
 ) -> tuple[ArrowSystem, EnergyBreakdown, dict[str, float]]:
-    """The Gauss-Newton system at ``params`` and the energy there (``curvature``: ``"irls"`` or ``"exact"``).
+    """The Gauss-Newton system at ``params`` and the energy there (``curvature``: ``"irls"`` or ``"exact"``;
+    ``floor``: the exact curvature's floor, ``SolverConfig.exact_curvature_floor``; 0: exact).
 
     ``current``: the energy at ``params`` when the caller has it (LM's accepted trial point), so it is not
     evaluated twice; its residual rows are those the system is assembled from.
@@ -265,7 +266,7 @@ def linearise(
             continue
         active = term.weight * term.active  # (T,)
         for block in term.blocks:
-            d, c = block.derivatives(curvature)
+            d, c = block.derivatives(curvature, floor)
             if block.space == "shape":  # one row set, counted in every (untruncated) frame
                 acc.shared(d, c, active.sum())
             elif block.space == "camera_pair":
@@ -327,13 +328,14 @@ class VideoLeastSquares:
     """The whole-video energy as :class:`bundlebody.solve.levenberg_marquardt.LeastSquares` (variables: ``BodyParams``)."""
 
     problem: Problem
+    curvature_floor: float = 0.0  # SolverConfig.exact_curvature_floor
 
     def evaluate(self, params: BodyParams) -> EnergyBreakdown:
         rig = self.problem.body.keypoint_rig(params.shape, "coco17", shape_derivatives=False).to(torch.float64)
         return energy(self.problem, params, rig)
 
     def linearise(self, params: BodyParams, curvature: str, current: EnergyBreakdown | None):
-        return linearise(self.problem, params, curvature, current)
+        return linearise(self.problem, params, curvature, current, self.curvature_floor)
 
     def retract(self, params: BodyParams, dz: torch.Tensor, db: torch.Tensor) -> BodyParams:
         return _apply_step(self.problem, params, dz, db)
@@ -351,4 +353,4 @@ def solve_lm(
     """
     torch.set_num_threads(config.threads)
     params = (start or problem.init).to(torch.float64).detach()
-    return levenberg_marquardt(VideoLeastSquares(problem), params, config, progress)
+    return levenberg_marquardt(VideoLeastSquares(problem, config.exact_curvature_floor), params, config, progress)

@@ -82,11 +82,17 @@ class Block:
             return torch.cat([total.new_zeros(1), total], 0)
         return total
 
-    def derivatives(self, curvature: str) -> tuple[torch.Tensor, torch.Tensor]:
+    def derivatives(self, curvature: str, floor: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N, m)`` ``w rho'(r)`` and ``w`` times the curvature (``"irls"``: ``rho'(r) / r``; ``"exact"``:
-        ``rho''(r)``), zero on rows at their cap (a capped penalty is constant)."""
+        ``rho''(r)``, raised to at least ``floor * rho'(r) / r`` when ``floor > 0``: see
+        ``SolverConfig.exact_curvature_floor``), zero on rows at their cap (a capped penalty is constant)."""
         d = self.rho.derivative(self.rows)
-        c = self.rho.irls_weight(self.rows) if curvature == "irls" else self.rho.exact_curvature(self.rows)
+        if curvature == "irls":
+            c = self.rho.irls_weight(self.rows)
+        else:
+            c = self.rho.exact_curvature(self.rows)
+            if floor > 0:
+                c = torch.maximum(c, floor * self.rho.irls_weight(self.rows))
         if self.cap is not None:
             free = (self.rho.value(self.rows) < self.cap).to(self.rows.dtype)
             d, c = d * free, c * free
