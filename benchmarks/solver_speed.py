@@ -22,12 +22,15 @@ With ``--focal PX`` the detections are the perspective image of the body (``bund
 about the frame's centre; 450 px frame, the body ~2.25 m away at 450 px) and both solvers fit with that
 perspective camera, as ``bundlebody fit VIDEO`` does by default.
 
+``--baseline-floor 0`` also runs LM with ``SolverConfig.exact_curvature_floor`` 0 (exact Huber curvature after the
+IRLS switch, the rule before the floor of 0.3) on the same problems in the same process, and prints both.
+
 The solvers keep freed memory in the process (``bundlebody.solve.allocator``); ``--default-allocator`` leaves
 glibc's malloc as it is. That setting is process-wide and one-way, so its baseline is a separate run: alternate
 the two, e.g. ``for i in 1 2 3; do python benchmarks/solver_speed.py --frames 250 --lbfgs-max-frames 0;
 python benchmarks/solver_speed.py --frames 250 --lbfgs-max-frames 0 --default-allocator; done``.
 
-    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--focal PX] [--solve-baseline] [--default-allocator] [--json out.json]
+    python benchmarks/solver_speed.py [--frames 100 250 1000] [--lbfgs-max-frames 250] [--robust] [--focal PX] [--solve-baseline] [--baseline-floor 0] [--default-allocator] [--json out.json]
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import json
 import os
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -187,6 +191,9 @@ def main() -> None:
     parser.add_argument("--default-allocator", action="store_true",
                         help="leave glibc's malloc thresholds as they are (the solvers keep freed memory otherwise: "
                              "bundlebody.solve.allocator); process-wide, so compare against a separate run")  # fmt: skip
+    parser.add_argument("--baseline-floor", type=float, default=None,
+                        help="also run LM with this SolverConfig.exact_curvature_floor (0: the exact curvature it "
+                             "replaced) on the same clips, in the same process")  # fmt: skip
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
     if args.default_allocator:
@@ -210,6 +217,11 @@ def main() -> None:
             "lm_breakdown_ms_per_frame": {k: 1000 * v / T for k, v in lm_report.timing_breakdown().items()},
             "freed_memory_kept": allocator.keep_freed_memory(),
         }  # fmt: skip
+        if args.baseline_floor is not None:
+            base_report, base_s, _ = run(solve_lm, problem, replace(config, exact_curvature_floor=args.baseline_floor))
+            row.update({"baseline_floor": args.baseline_floor, "baseline_ms_per_frame": 1000 * base_s / T,
+                        "baseline_energy": base_report.final_energy, "baseline_iterations": len(base_report.iterations),
+                        "baseline_rejected": base_report.rejected})  # fmt: skip
         if args.solve_baseline:
             row.update(solve_baseline(problem))
         if T <= args.lbfgs_max_frames:
@@ -249,6 +261,12 @@ def main() -> None:
                     f"({r['speedup_at_lbfgs_energy']:.0f}x faster than L-BFGS)" if reach else f"LM did not reach it in {r['lm_long_iterations']} iterations")
             print(f"T={r['T']}: LM at its default stop is {100 * r['lm_relative_gap_to_lbfgs']:+.4f}% vs L-BFGS's final energy; {tail}; "
                   f"LM after {r['lm_long_iterations']} iterations: {r['lm_long_energy']:.6f}")
+    for r in results:
+        if "baseline_floor" in r:
+            print(f"T={r['T']}: curvature floor {config.exact_curvature_floor:g}: {r['lm_iterations']} iterations ({r['lm_rejected']} "
+                  f"rejected), E {r['lm_energy']:.6f}, {r['lm_ms_per_frame']:.2f} ms/frame; floor {r['baseline_floor']:g}: "
+                  f"{r['baseline_iterations']} ({r['baseline_rejected']}), E {r['baseline_energy']:.6f}, "
+                  f"{r['baseline_ms_per_frame']:.2f} ms/frame; energy {100 * (r['lm_energy'] / r['baseline_energy'] - 1):+.4f}%")
     for r in results:
         b = r["lm_breakdown_ms_per_frame"]
         print(f"T={r['T']}: LM per-frame cost split (ms/frame): " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in b.items()))
