@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
+import threading
 
 MMAP_THRESHOLD_BYTES = 64 << 20
 TRIM_THRESHOLD_BYTES = 256 << 20
@@ -23,6 +24,7 @@ ENV = "BUNDLEBODY_KEEP_FREED_MEMORY"
 _M_TRIM_THRESHOLD = -1  # glibc's malloc.h
 _M_MMAP_THRESHOLD = -3
 _applied: bool | None = None
+_lock = threading.Lock()  # fit VIDEO solves tracks on two threads
 
 
 def keep_freed_memory() -> bool:
@@ -32,9 +34,13 @@ def keep_freed_memory() -> bool:
     ``0``. The result of the first call is kept: later calls change nothing.
     """
     global _applied
-    if _applied is not None:
+    with _lock:
+        if _applied is None:
+            _applied = _set_thresholds()
         return _applied
-    _applied = False
+
+
+def _set_thresholds() -> bool:
     if os.environ.get(ENV, "1").strip() == "0" or platform.libc_ver()[0] != "glibc":
         return False
     try:
@@ -43,5 +49,4 @@ def keep_freed_memory() -> bool:
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     # The mmap threshold first: setting either turns off glibc's own adjustment of both.
-    _applied = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1 and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1
-    return _applied
+    return mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1 and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1
