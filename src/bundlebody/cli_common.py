@@ -50,14 +50,17 @@ class Waiting:
 
 
 def load_body(quiet: bool = False):
-    """The default body model, with a visible timer during its one-off first build."""
+    """The default body model, its keypoint rig prepared (``AnnyBody.prepare``), with a visible timer during its
+    one-off first build."""
     from bundlebody.body.anny_cache import anny_cache_ready
 
     first = not anny_cache_ready()
     with Waiting("building the Anny body model once (a few minutes)...", enabled=first and not quiet):
         from bundlebody.body.anny import AnnyBody
 
-        return AnnyBody()
+        body = AnnyBody()
+        body.prepare()
+        return body
 
 
 def default_prior(body, quiet: bool):

@@ -12,6 +12,7 @@ import torch
 
 from bundlebody.body.model import COCO17_NAMES, STD17_NAMES, BodyModel
 from bundlebody.body.rig import rig_jacobians, rig_keypoints
+from bundlebody.errors import BundleBodyError
 
 
 def _random_inputs(body, T: int, seed: int, dtype=torch.float64):
@@ -219,3 +220,23 @@ def test_the_rig_basis_cache_is_built_once_when_tracks_ask_for_it_side_by_side(a
     stored = torch.load(next(tmp_path.iterdir()), weights_only=True)
     for basis in results:
         assert basis.keys() == stored.keys() and all(torch.equal(basis[k], stored[k]) for k in stored)
+
+
+def test_prepare_leaves_the_rig_basis_ready_so_no_fit_builds_it(anny64, tmp_path, monkeypatch):
+    """``load_body`` prepares the rig while the model loads: afterwards ``keypoint_rig`` neither builds nor reads."""
+    basis = anny64._rig_basis("coco17")
+    from importlib.metadata import version
+
+    monkeypatch.setenv("BUNDLEBODY_CACHE_DIR", str(tmp_path))
+    torch.save(basis, tmp_path / f"anny-{version('anny')}-rig-basis-coco17.pt")  # as a first run left it
+    type(anny64)._rig_basis.cache_clear()
+    try:
+        anny64.prepare()
+        monkeypatch.setattr(type(anny64), "_compute_rig_basis", lambda *a: pytest.fail("built again"))
+        monkeypatch.setattr(torch, "load", lambda *a, **k: pytest.fail("read again"))
+        rig = anny64.keypoint_rig(torch.zeros(anny64.shape_dim, dtype=torch.float64), "coco17", shape_derivatives=False)
+        assert rig.weights.shape[0] == 17
+        with pytest.raises(BundleBodyError, match="unknown keypoint set 'coco133'"):
+            anny64.prepare("coco133")
+    finally:
+        type(anny64)._rig_basis.cache_clear()

@@ -184,6 +184,14 @@ class AnnyBody:
         )
         return rig  # float64, as computed: callers cast with ``rig.to(dtype)`` where they want to
 
+    def prepare(self, keypoint_set: str = "coco17") -> None:
+        """Build the keypoint rig's shape-independent part now (``_rig_basis``), or read it from bundlebody's cache:
+        ~7 s on a 2-core machine the first time, a file read after that. ``load_body`` calls it while the model
+        loads, so a run's first fit is not charged for it (``fit VIDEO``'s stage times count the fit without it)."""
+        if keypoint_set not in self.keypoint_sets:
+            raise BundleBodyError(f"unknown keypoint set {keypoint_set!r} (have {sorted(self.keypoint_sets)})")
+        self._rig_basis(keypoint_set)
+
     @functools.lru_cache(maxsize=4)
     def _rig_basis(self, keypoint_set: str) -> dict[str, torch.Tensor]:
         """Shape-independent precomputation (float64), computed once and kept in bundlebody's cache.
