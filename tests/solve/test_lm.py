@@ -312,6 +312,28 @@ def test_linearise_reuses_the_energy_it_is_given(anny32, prior) -> None:
     assert _relative(H_reused, H_fresh) < 1e-12 and _relative(g_reused, g_fresh) < 1e-12
 
 
+def test_an_evaluated_trials_rig_is_reused_by_its_linearisation(anny32, prior, monkeypatch) -> None:
+    """LM's trials are evaluated with the rig's shape derivatives, so the linearisation at an accepted trial builds
+    no rig of its own; its system is the one built from scratch. A rig without the derivatives is rebuilt."""
+    clip = _clip(anny32, 5, seed=4)
+    problem = _problem(anny32, clip, PRESETS["h36m"], prior)
+    params = _perturb(problem.init, seed=12)
+    trial = lm.VideoLeastSquares(problem).evaluate(params)
+    assert trial.rig is not None and trial.rig.d_heads is not None
+    built = []
+    real = type(anny32).keypoint_rig
+    monkeypatch.setattr(type(anny32), "keypoint_rig", lambda self, *a, **k: built.append(k) or real(self, *a, **k))
+    reused, e_reused, _ = lm.linearise(problem, params, current=trial)
+    assert built == [] and e_reused is trial
+    fresh, _, _ = lm.linearise(problem, params)
+    assert len(built) == 1
+    (H_reused, g_reused), (H_fresh, g_fresh) = reused.dense(), fresh.dense()
+    assert _relative(H_reused, H_fresh) < 1e-12 and _relative(g_reused, g_fresh) < 1e-12
+    plain = energy(problem, params, real(anny32, params.shape, "coco17", shape_derivatives=False).to(torch.float64))
+    lm.linearise(problem, params, current=plain)
+    assert built[1:] == [{"shape_derivatives": True}]  # the plain rig has no derivatives: linearise built its own
+
+
 def test_lm_iteration_cap_is_reported(anny32) -> None:
     clip = _clip(anny32, 4)
     problem = _problem(anny32, clip, PRESETS["h36m"])

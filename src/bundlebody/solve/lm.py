@@ -218,8 +218,10 @@ def linearise(
     evaluated twice; its residual rows are those the system is assembled from.
     """
     t0 = time.perf_counter()
-    body = problem.body
-    rig = body.keypoint_rig(params.shape, "coco17", shape_derivatives=True).to(torch.float64)
+    if current is not None and current.rig is not None and current.rig.d_heads is not None:
+        rig = current.rig  # the trial LM accepted was evaluated with the shape derivatives
+    else:
+        rig = problem.body.keypoint_rig(params.shape, "coco17", shape_derivatives=True).to(torch.float64)
     jac = rig_jacobians(rig, params.pose, subtree=_subtree(rig))
     t1 = time.perf_counter()
     T, K = jac.keypoints.shape[:2]
@@ -331,7 +333,8 @@ class VideoLeastSquares:
     curvature_floor: float = 0.0  # SolverConfig.exact_curvature_floor
 
     def evaluate(self, params: BodyParams) -> EnergyBreakdown:
-        rig = self.problem.body.keypoint_rig(params.shape, "coco17", shape_derivatives=False).to(torch.float64)
+        # With the shape derivatives: most trials are accepted, and the next linearisation then reuses this rig.
+        rig = self.problem.body.keypoint_rig(params.shape, "coco17", shape_derivatives=True).to(torch.float64)
         return energy(self.problem, params, rig)
 
     def linearise(self, params: BodyParams, curvature: str, current: EnergyBreakdown | None):

@@ -239,6 +239,8 @@ class EnergyBreakdown:
             min over candidates, or the tracked detection).
         init_3d: ``(T, K, 3)`` the initial keypoints each frame is matched to in E_I.
         residuals: the terms as built (:class:`bundlebody.solve.residuals.Terms`), for the solver.
+        rig: the keypoint rig of ``params.shape`` the keypoints came from (LM's trials build it with its shape
+            derivatives, so that an accepted trial's linearisation does not build it again).
     """
 
     terms: dict[str, torch.Tensor]
@@ -250,6 +252,7 @@ class EnergyBreakdown:
     confidences: torch.Tensor
     init_3d: torch.Tensor
     residuals: Terms | None = None
+    rig: KeypointRig | None = None
 
     @property
     def per_frame(self) -> torch.Tensor:
@@ -335,5 +338,5 @@ def energy(problem: Problem, params: BodyParams, rig: KeypointRig, keypoints_3d:
         terms=out, keypoints_3d=X, keypoints_2d=x,
         reprojection_untruncated=zero if e_r is None else e_r.inner,
         initialisation_untruncated=zero if e_i is None else e_i.inner,
-        detected_2d=built.detected_2d, confidences=built.confidences, init_3d=built.init_3d, residuals=built,
+        detected_2d=built.detected_2d, confidences=built.confidences, init_3d=built.init_3d, residuals=built, rig=rig,
     )  # fmt: skip
