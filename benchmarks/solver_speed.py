@@ -51,6 +51,7 @@ from bundlebody.body.anny import AnnyBody  # noqa: E402
 from bundlebody.body.rig import rig_keypoints  # noqa: E402
 from bundlebody.camera import fit_weak_perspective  # noqa: E402
 from bundlebody.config import PRESETS, SolverConfig  # noqa: E402
+from bundlebody.errors import BundleBodyError  # noqa: E402
 from bundlebody.eval.synthetic import make_clip  # noqa: E402
 from bundlebody.motion.npz import read_npz  # noqa: E402
 from bundlebody.motion.retarget import retarget  # noqa: E402
@@ -198,6 +199,11 @@ def main() -> None:
     args = parser.parse_args()
     if args.default_allocator:
         os.environ[allocator.ENV] = "0"
+    if args.baseline_floor is not None:
+        try:
+            SolverConfig(exact_curvature_floor=args.baseline_floor)  # checked before any clip is built
+        except BundleBodyError as error:
+            parser.error(f"--baseline-floor: {error}")
     torch.set_num_threads(1)
     body = AnnyBody()
     prior = load_pose_prior("cmu")

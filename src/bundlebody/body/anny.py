@@ -169,8 +169,7 @@ class AnnyBody:
     ) -> KeypointRig:
         """The fast keypoint path for ``shape (6,)`` (unconstrained), float64, with d/d shape if asked
         (``differentiable=True``: tensors that keep their autograd graph to ``shape``)."""
-        if keypoint_set not in self.keypoint_sets:
-            raise BundleBodyError(f"unknown keypoint set {keypoint_set!r} (have {sorted(self.keypoint_sets)})")
+        self._check_rig_keypoint_set(keypoint_set)
         basis = self._rig_basis(keypoint_set)
         rig = build_keypoint_rig(
             functools.partial(self._rig_inputs, basis),
@@ -188,9 +187,12 @@ class AnnyBody:
         """Build the keypoint rig's shape-independent part now (``_rig_basis``), or read it from bundlebody's cache:
         ~7 s on a 2-core machine the first time, a file read after that. ``load_body`` calls it while the model
         loads, so a run's first fit is not charged for it (``fit VIDEO``'s stage times count the fit without it)."""
+        self._check_rig_keypoint_set(keypoint_set)
+        self._rig_basis(keypoint_set)
+
+    def _check_rig_keypoint_set(self, keypoint_set: str) -> None:
         if keypoint_set not in self.keypoint_sets:
             raise BundleBodyError(f"unknown keypoint set {keypoint_set!r} (have {sorted(self.keypoint_sets)})")
-        self._rig_basis(keypoint_set)
 
     @functools.lru_cache(maxsize=4)
     def _rig_basis(self, keypoint_set: str) -> dict[str, torch.Tensor]:

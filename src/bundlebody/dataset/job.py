@@ -96,11 +96,13 @@ def result_key(clip: Clip, settings: BuildSettings) -> str:
 
 @functools.lru_cache(maxsize=2)
 def _models(prior: str | None):
-    """The body model and pose prior, loaded once per worker process."""
+    """The body model (its keypoint rig prepared, so no clip's fit time includes that) and pose prior, loaded once
+    per worker process."""
     from bundlebody.body.anny import AnnyBody
     from bundlebody.prior.files import load_pose_prior
 
     body = AnnyBody()
+    body.prepare()
     return body, load_pose_prior(prior or "cmu")
 
 

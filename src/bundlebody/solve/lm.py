@@ -2,8 +2,8 @@
 
 Per iteration (the loop is ``solve.levenberg_marquardt``'s, shared with retargeting): one linearisation from
 the fast keypoint path's analytic Jacobians (batched over frames), Huber curvature from IRLS weights until
-steps stop paying (then exact curvature, floored at a share of the IRLS weight), the damped normal equations assembled per frame and per
-neighbouring pair, one O(T) block-tridiagonal solve with a Schur complement on the shape, and steps accepted
+steps stop paying (then exact curvature, floored at a share of the IRLS weight), the damped normal equations
+assembled per frame and per neighbouring pair, one O(T) block-tridiagonal solve with a Schur complement on the shape, and steps accepted
 only when the true energy decreases (Nielsen's damping rule). The gradient is always exact, so the fixed
 point is the energy's true minimum. Rotation vectors are kept within one turn (``canonical_chart``).
 
